@@ -1,0 +1,40 @@
+"""Success band, failure bounds, per-phase status and the authors' smooth per-phase cost.
+
+Status per phase: +1 when |dP| < 1.5 deg and |dD| < 0.02 (success band); -1 when |dP| reaches
+the failure bound 2*[7, 5, 6, 4] deg (STF, STE, SWF, SWE) or |dD| >= 0.12; 0 in between.
+"""
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+
+@struct.dataclass
+class Bounds:
+    success_peak_deg: float = 1.5
+    success_duration: float = 0.02
+    fail_peak_deg: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(2.0 * np.array([7.0, 5.0, 6.0, 4.0])))
+    fail_duration: float = 0.12
+
+
+def status(b: Bounds, dp_deg, dd):
+    """(4,) phase errors -> (4,) int32 status in {-1, 0, +1}; non-finite errors fail."""
+    ok = (jnp.abs(dp_deg) < b.success_peak_deg) & (jnp.abs(dd) < b.success_duration)
+    bad = (jnp.abs(dp_deg) >= b.fail_peak_deg) | (jnp.abs(dd) >= b.fail_duration)
+    bad = bad | ~jnp.isfinite(dp_deg) | ~jnp.isfinite(dd)
+    return jnp.where(bad, -1, jnp.where(ok, 1, 0)).astype(jnp.int32)
+
+
+def phase_cost(b: Bounds, dp_deg, dd):
+    """0.8 tanh(|dP| w_P)^2 + 0.2 tanh(|dD| w_D)^2 with w = atanh(sqrt(0.95))/bound; 1 on failure."""
+    w = math.atanh(math.sqrt(0.95))
+    c = 0.8 * jnp.tanh(jnp.abs(dp_deg) * w / b.fail_peak_deg) ** 2 + 0.2 * jnp.tanh(jnp.abs(dd) * w / b.fail_duration) ** 2
+    return jnp.where(status(b, dp_deg, dd) == -1, 1.0, jnp.nan_to_num(c, nan=1.0))
+
+
+def normalise(b: Bounds, dp_deg, dd):
+    """Errors divided by their failure bounds, as the authors fed them to the networks."""
+    return dp_deg / b.fail_peak_deg, dd / b.fail_duration

@@ -1,0 +1,1 @@
+"""The simulator: the walker model, prescribed hips, contact, integration and one evaluation."""

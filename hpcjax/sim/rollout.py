@@ -1,0 +1,175 @@
+"""One evaluation: 2.2 s of walking from the fixed initial state under one prosthetic
+impedance, as a pure function of (task, impedance, human action, key) that vmaps.
+
+Per 1 ms control tick: contact forces at the tick's state, both FS-IC phase machines,
+the knee commands (held over the tick), then `substeps` linearly implicit steps.
+"""
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from hpcjax.control import fsic
+from hpcjax.gait import safety
+from hpcjax.gait.features import KneeFeatures, knee_features
+from hpcjax.sim import dynamics
+from hpcjax.sim.model import PLATFORM_TOP, Walker
+from hpcjax.sim.tasks import Task
+
+SENSOR_NOISE_DEG = 0.2 * 0.6351
+
+
+@struct.dataclass
+class SimConfig:
+    """What shapes the compiled program (static) and the gait bookkeeping constants."""
+
+    duration: float = struct.field(pytree_node=False, default=2.2)
+    tick: float = struct.field(pytree_node=False, default=1e-3)
+    substeps: int = struct.field(pytree_node=False, default=2)  # 0.5 ms physics steps per 1 ms tick
+    backend: str = struct.field(pytree_node=False, default="analytic")  # or "mjx"
+    feature_rate: float = struct.field(pytree_node=False, default=300.0)  # Hz, the authors' recording rate
+    rules: fsic.Rules = fsic.Rules()
+    bounds: safety.Bounds = safety.Bounds()
+    ref_step: float = 0.75  # lambda_o, m
+    human_gain: float = 1.0 / 0.75  # hip swing amplitude change per metre of step-length offset
+    fall_height: float = 0.6  # pelvis height (m, above the platform top) that counts as a fall
+    sensor_noise_deg: float = SENSOR_NOISE_DEG
+
+    @property
+    def ticks(self) -> int:
+        return int(round(self.duration / self.tick))
+
+
+@struct.dataclass
+class Trace:
+    t: jnp.ndarray  # (N,)
+    q: jnp.ndarray  # (N, 4) pelvis x, pelvis y (slider), knee_l, knee_r
+    phase: jnp.ndarray  # (N, 2) int32 [left, right]
+    hip: jnp.ndarray  # (N, 2) [left, right]
+    foot_load: jnp.ndarray  # (N, 2) vertical foot contact force [left, right]
+
+
+@struct.dataclass
+class Gait:
+    """Features of one evaluation. Leg axis order everywhere: [prosthetic (right), intact (left)]."""
+
+    prosthetic: KneeFeatures
+    intact: KneeFeatures
+    peak_err_deg: jnp.ndarray  # (4,) prosthetic minus intact peak, measured (noise included)
+    duration_err: jnp.ndarray  # (4,)
+    stance_err: jnp.ndarray  # prosthetic minus intact stance time, s
+    step_err: jnp.ndarray  # prosthetic minus intact step length, m
+    stance_si: jnp.ndarray  # (L - R)/(L + R)
+    step_si: jnp.ndarray
+    status: jnp.ndarray  # (4,) int32
+    cost: jnp.ndarray  # (4,)
+    valid: jnp.ndarray
+    fell: jnp.ndarray
+    finite: jnp.ndarray
+
+
+def human_amplitude(cfg: SimConfig, human_action):
+    """The human's action v (desired step-length offset, m) scales both hips' swing amplitude
+    by 1 + gain * v; the effect on step length is monotone over the action range."""
+    return 1.0 + cfg.human_gain * human_action
+
+
+def _terms(cfg: SimConfig, w: Walker, task: Task):
+    if cfg.backend == "analytic":
+        return None
+    if cfg.backend == "mjx":
+        from hpcjax.sim import mjx_terms
+
+        return mjx_terms.make(w, task)
+    raise ValueError(f"unknown simulator backend {cfg.backend!r}; choose 'analytic' or 'mjx'")
+
+
+def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0) -> Trace:
+    """Run the walker; impedance (12,) drives the prosthetic (right) knee, the intact (left)
+    knee keeps the target impedance."""
+    imp = jnp.stack([jnp.asarray(fsic.TARGET), jnp.asarray(impedance, jnp.float64)])  # [left, right]
+    amp = human_amplitude(cfg, jnp.asarray(human_action, jnp.float64))
+    terms = _terms(cfg, w, task)
+    h = cfg.tick / cfg.substeps
+    knees0 = fsic.KneeState(
+        phase=jnp.array([fsic.SWF, fsic.STF], jnp.int32), rate_avg=jnp.zeros(2)
+    )
+
+    def tick(carry, n):
+        q, v, knees = carry
+        t = n * cfg.tick
+        mass, force, jac, load = dynamics.linearise(w, task, t, q, v, amp, terms)
+        knees = fsic.KneeState(
+            *jax.vmap(lambda s, qq, qd, own, other: tuple(
+                jax.tree_util.tree_leaves(fsic.next_phase(cfg.rules, s, qq, qd, own, other))
+            ))(knees, q[2:], v[2:], load, load[::-1])
+        )
+        c = jax.vmap(fsic.command)(imp, knees.phase, q[2:], v[2:])
+        torque = -w.gear * c
+        q1, v1 = dynamics.advance(q, v, mass, force, jac, torque, h)
+        for s in range(1, cfg.substeps):
+            m2, f2, j2, _ = dynamics.linearise(w, task, t + s * h, q1, v1, amp, terms)
+            q1, v1 = dynamics.advance(q1, v1, m2, f2, j2, torque, h)
+        return (q1, v1, knees), (q, knees.phase, load)
+
+    ns = jnp.arange(cfg.ticks)
+    _, (qs, phases, loads) = jax.lax.scan(tick, (w.q0, w.v0, knees0), ns)
+    t = ns * cfg.tick
+    hip = jax.vmap(lambda tt: dynamics.hips(w, task, tt, amp)[0])(t)
+    return Trace(t=t, q=qs, phase=phases, hip=hip, foot_load=loads)
+
+
+def foot_x(trace: Trace):
+    """(N, 2) foot x relative to the pelvis [left, right]."""
+    hip, knee = trace.hip, trace.q[:, 2:]
+    return 0.5 * (jnp.sin(hip) + jnp.sin(hip + knee))
+
+
+def gait_features(cfg: SimConfig, trace: Trace, key=None) -> Gait:
+    fx = foot_x(trace)
+    ahead_r = fx[:, 1] - fx[:, 0]
+    last = (cfg.ticks - 1) * cfg.tick
+    ts = jnp.arange(int(last * cfg.feature_rate + 1e-9) + 1) / cfg.feature_rate
+    sample = lambda col: jnp.interp(ts, trace.t, trace.q[:, col])
+    pros = knee_features(trace.q[:, 3], trace.phase[:, 1], ahead_r, cfg.tick, ts, sample(3))
+    intact = knee_features(trace.q[:, 2], trace.phase[:, 0], -ahead_r, cfg.tick, ts, sample(2))
+    dp = jnp.degrees(pros.peak - intact.peak)
+    if key is not None:
+        dp = dp + cfg.sensor_noise_deg * jax.random.normal(key, (4,), dp.dtype)
+    dd = pros.duration - intact.duration
+    finite = jnp.all(jnp.isfinite(trace.q))
+    fell = jnp.min(jnp.where(jnp.isfinite(trace.q[:, 1]), trace.q[:, 1], -jnp.inf)) < cfg.fall_height
+    valid = finite & ~fell & pros.complete & intact.complete
+    st = jnp.where(valid, safety.status(cfg.bounds, dp, dd), -1)
+    cost = jnp.where(valid, safety.phase_cost(cfg.bounds, dp, dd), 1.0)
+    return Gait(
+        prosthetic=pros,
+        intact=intact,
+        peak_err_deg=dp,
+        duration_err=dd,
+        stance_err=pros.stance - intact.stance,
+        step_err=pros.step - intact.step,
+        stance_si=(intact.stance - pros.stance) / (intact.stance + pros.stance),
+        step_si=(intact.step - pros.step) / (intact.step + pros.step),
+        status=st,
+        cost=cost,
+        valid=valid,
+        fell=fell,
+        finite=finite,
+    )
+
+
+def evaluate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0, key=None) -> Gait:
+    """Task, 12 impedance values, human action and a PRNG key -> gait features. A key adds the
+    reference's sensor noise to the measured peak errors; key=None measures without noise."""
+    return gait_features(cfg, simulate(w, cfg, task, impedance, human_action), key)
+
+
+def world_pelvis_height(trace: Trace):
+    return PLATFORM_TOP + trace.q[:, 1]
+
+
+DEG = math.pi / 180.0
