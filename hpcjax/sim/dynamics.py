@@ -108,38 +108,46 @@ def limit_torque(w: Walker, q, qd):
     return -w.limit_k * (q - w.limit_upper) * up - w.limit_k * (q - w.limit_lower) * lo - w.limit_d * qd * (up + lo)
 
 
-def passive_forces(w: Walker, task: Task, q, v, hip):
-    """Generalised forces without the knee actuators, moved to the right-hand side of
-    M(q) qdd = F: gravity, contact, knee limits, velocity-product and prescribed-hip terms.
-    Also returns the world-vertical contact force on each foot [left, right]."""
+def rigid_forces(w: Walker, q, v, hip):
+    """Gravity, velocity-product and prescribed-hip terms of M(q) qdd = F (no contact)."""
     h, hd, hdd = hip
-    p = jnp.stack([q[0], PLATFORM_TOP + q[1]])
-    pd = v[0:2]
     g = w.gravity
     mtot = w.m_pelvis + 2.0 * (w.m_thigh + w.m_shank)
     fp = jnp.stack([jnp.zeros(()), -mtot * g])
-    fk = []
-    foot_fy = []
     js = w.m_shank * w.shank_com**2 + w.i_shank
+    fk = []
     for i in range(2):
         k, kd = q[2 + i], v[2 + i]
         phi, phid = h[i] + k, hd[i] + kd
         uh, nh, up_, np_ = _u(h[i]), _n(h[i]), _u(phi), _n(phi)
-        acc_knee = w.thigh_len * (hdd[i] * nh - hd[i] ** 2 * uh)
         fp = fp - w.m_thigh * w.thigh_com * (hdd[i] * nh - hd[i] ** 2 * uh)
-        fp = fp - w.m_shank * (acc_knee + w.shank_com * (hdd[i] * np_ - phid**2 * up_))
-        qk = (
+        fp = fp - w.m_shank * (w.thigh_len * (hdd[i] * nh - hd[i] ** 2 * uh) + w.shank_com * (hdd[i] * np_ - phid**2 * up_))
+        fk.append(
             -js * hdd[i]
             - w.m_shank * w.shank_com * w.thigh_len * (hdd[i] * jnp.cos(k) + hd[i] ** 2 * jnp.sin(k))
             - w.m_shank * g * w.shank_com * jnp.sin(phi)
-            + limit_torque(w, k, kd)
         )
-        knee = p + w.thigh_len * uh
-        knee_vel = pd + w.thigh_len * hd[i] * nh
+    return jnp.concatenate([fp, jnp.stack(fk)])
+
+
+def contact_forces(w: Walker, task: Task, q, v, hip):
+    """Generalised contact and knee-limit forces, and the world-vertical contact force on
+    each foot [left, right]."""
+    h, hd, _ = hip
+    p = jnp.stack([q[0], PLATFORM_TOP + q[1]])
+    pd = v[0:2]
+    fp = jnp.zeros(2)
+    fk, foot_fy = [], []
+    for i in range(2):
+        k, kd = q[2 + i], v[2 + i]
+        phi, phid = h[i] + k, hd[i] + kd
+        qk = limit_torque(w, k, kd)
+        knee = p + w.thigh_len * _u(h[i])
+        knee_vel = pd + w.thigh_len * hd[i] * _n(h[i])
         vel_at = lambda x, knee=knee, knee_vel=knee_vel, phid=phid: knee_vel + phid * _perp(x - knee)
         for centre, mu_s, is_foot in (
             (knee, w.mu_static_other, False),
-            (knee + w.foot_offset * up_, w.mu_static_foot, True),
+            (knee + w.foot_offset * _u(phi), w.mu_static_foot, True),
         ):
             f, x = hunt_crossley(w, task, centre, vel_at, mu_s)
             fp = fp + f
@@ -151,6 +159,12 @@ def passive_forces(w: Walker, task: Task, q, v, hip):
         f, _x = hunt_crossley(w, task, p, lambda x: pd, w.mu_static_other)
         fp = fp + f
     return jnp.concatenate([fp, jnp.stack(fk)]), jnp.stack(foot_fy)
+
+
+def passive_forces(w: Walker, task: Task, q, v, hip):
+    """Everything on the right-hand side of M(q) qdd = F except the knee actuators."""
+    fc, foot_fy = contact_forces(w, task, q, v, hip)
+    return rigid_forces(w, q, v, hip) + fc, foot_fy
 
 
 def solve(a, b):

@@ -1,0 +1,289 @@
+"""Rollout throughput: batched 2.2 s walker evaluations in JAX against the peer a user would
+otherwise write (C MuJoCo + NumPy FS-IC, one process per core; benchmarks/mujoco_peer.py).
+
+    python3 benchmarks/rollout.py [--json] [--batches 1,16,64,256,1024] [--repeats N] [--peer-evals N]
+
+Measured, in this order and never concurrently:
+  1. JAX on the default device, per batch size B: `compile_s` (trace + lower + XLA compile,
+     timed around `.lower(x).compile()`), `first_call_s` (that plus the first execution: what
+     a first call of the jitted function costs), and steady-state `evals_per_s` = B / best
+     wall time of `repeats` executions (block_until_ready). The persistent compilation cache
+     is off (HPCJAX_NO_CACHE=1) unless --cache, so compile times are cold.
+  2. The same with the batch split over 2 host (CPU) devices, `evals_per_s_2dev`: a child
+     process of this script (`--devices 2`) sets XLA_FLAGS=--xla_force_host_platform_device_count=2
+     before JAX is imported and shards the batch with NamedSharding over a ('batch',) mesh.
+     Batch sizes not divisible by 2 are left out there.
+  3. The MuJoCo peer: `peer_evals_per_s` over os.cpu_count() worker processes; by default
+     enough evaluations for about 10 s (at least 32).
+Impedances: fsic.TARGET perturbed uniformly by +-5 % (fixed seed), the same rows for all.
+`ratio_vs_peer` = best JAX evals/s (any batch size, 1 or 2 devices) / peer evals/s.
+`peak_rss_mb` is the peak resident memory of the main (single-device JAX) process.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # `python3 benchmarks/rollout.py` puts benchmarks/ first, not the root
+    sys.path.insert(0, str(ROOT))
+
+DEFAULT_BATCHES = (1, 16, 64, 256, 1024)
+SEED = 0
+SPREAD = 0.05
+PEER_TARGET_S = 10.0
+PEER_MIN_EVALS = 32
+
+
+def impedances(n: int, seed: int = SEED, spread: float = SPREAD):
+    import numpy as np
+
+    from hpcjax.control import fsic
+
+    rng = np.random.default_rng(seed)
+    return np.asarray(fsic.TARGET) * (1.0 + rng.uniform(-spread, spread, size=(n, 12)))
+
+
+def peak_rss_mb(hwm: bool = False) -> float:
+    """Peak resident memory of this process, MB: ru_maxrss, or with hwm=True the VmHWM of
+    /proc/self/status where there is one. A child started by posix_spawn/vfork inherits the
+    parent's peak into its ru_maxrss across exec; VmHWM belongs to its own address space."""
+    if hwm:
+        try:
+            for line in Path("/proc/self/status").read_text().splitlines():
+                if line.startswith("VmHWM:"):
+                    return float(line.split()[1]) / 1024.0
+        except OSError:
+            pass
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux, bytes on macOS
+    return kb / (1024.0 * 1024.0) if sys.platform == "darwin" else kb / 1024.0
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _describe(dev) -> str:
+    return f"{dev.platform}:{dev.device_kind}"
+
+
+# ----------------------------------------------------------------------------- JAX
+
+
+def jax_bench(batches, repeats: int, devices: int = 1) -> dict:
+    """Compile time, first-call time and steady-state evals/s per batch size."""
+    import jax
+    import numpy as np
+
+    import hpcjax  # noqa: F401  (float64, cache settings)
+    from hpcjax.sim import model, rollout, tasks
+
+    w = model.load()
+    cfg = rollout.SimConfig()
+    task = tasks.get("level")
+    imps = impedances(max(batches))
+
+    if devices > 1:
+        devs = jax.devices("cpu")
+        if len(devs) < devices:
+            raise RuntimeError(f"asked for {devices} host devices, JAX sees {len(devs)} (XLA_FLAGS={os.environ.get('XLA_FLAGS')!r})")
+        mesh = jax.make_mesh((devices,), ("batch",), axis_types=(jax.sharding.AxisType.Auto,), devices=devs[:devices])
+        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+        device = f"{devices} x {_describe(devs[0])}"
+    else:
+        sharding = None
+        device = _describe(jax.devices()[0])
+
+    out = {"evals_per_s": {}, "compile_s": {}, "first_call_s": {}, "best_call_s": {}, "valid_frac": {}}
+    for b in batches:
+        if devices > 1 and b % devices:
+            continue
+        x = np.array(imps[:b])
+        x = jax.device_put(x, sharding) if sharding is not None else jax.device_put(x)
+        # a fresh function per batch size: nothing traced or compiled before is reused
+        fn = jax.jit(jax.vmap(lambda imp: rollout.evaluate(w, cfg, task, imp)))
+        t0 = time.perf_counter()
+        compiled = fn.lower(x).compile()
+        t1 = time.perf_counter()
+        g = jax.block_until_ready(compiled(x))
+        t2 = time.perf_counter()
+        best = math.inf
+        for _ in range(max(1, repeats)):
+            s = time.perf_counter()
+            jax.block_until_ready(compiled(x))
+            best = min(best, time.perf_counter() - s)
+        k = str(b)
+        out["compile_s"][k] = t1 - t0
+        out["first_call_s"][k] = t2 - t0
+        out["best_call_s"][k] = best
+        out["evals_per_s"][k] = b / best
+        out["valid_frac"][k] = float(np.mean(np.asarray(g.valid)))
+    out["device"] = device
+    out["peak_rss_mb"] = peak_rss_mb(hwm=devices > 1)
+    out["jax_version"] = jax.__version__
+    out["substeps"] = cfg.substeps
+    out["tick_s"] = cfg.tick
+    out["duration_s"] = cfg.duration
+    return out
+
+
+def jax_bench_2dev(batches, repeats: int, cache: bool, timeout: float = 1800.0) -> dict:
+    """Run `jax_bench(devices=2)` in a child process that sees 2 host devices."""
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
+    env["JAX_PLATFORMS"] = "cpu"
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--devices", "2", "--json",
+           "--batches", ",".join(map(str, batches)), "--repeats", str(repeats)]
+    if cache:
+        cmd.append("--cache")
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
+    if p.returncode != 0:
+        raise RuntimeError(f"2-device run failed (rc {p.returncode}):\n{p.stderr[-4000:]}")
+    return json.loads(p.stdout)
+
+
+# ----------------------------------------------------------------------------- peer
+
+
+def peer_bench(n_evals: int | None, workers: int | None) -> dict:
+    import numpy as np
+
+    from benchmarks import mujoco_peer
+
+    cfg = mujoco_peer.setup()
+    workers = int(workers or os.cpu_count() or 1)
+    if not n_evals:  # calibrate on one evaluation here, then aim for ~PEER_TARGET_S of pool time
+        peer = mujoco_peer.Peer(cfg)
+        peer.evaluate(cfg["target"])
+        t = time.perf_counter()
+        peer.evaluate(cfg["target"])
+        one = time.perf_counter() - t
+        n_evals = max(PEER_MIN_EVALS, int(math.ceil(PEER_TARGET_S * workers / one)))
+    imps = impedances(n_evals)
+    r = mujoco_peer.run_pool(cfg, imps, workers)
+    res = r.pop("results")
+    r["finite_frac"] = float(np.mean([x["finite"] for x in res]))
+    r["fell_frac"] = float(np.mean([x["fell"] for x in res]))
+    r["heel_strikes_mean"] = [float(np.mean([x["heel_strikes"][i] for x in res])) for i in range(2)]
+    r["all_phases_frac"] = float(np.mean([x["phases_visited"] == [[0, 1, 2, 3]] * 2 for x in res]))
+    r["mujoco_version"] = mujoco_peer.mujoco.__version__
+    r["timestep_s"] = cfg["timestep"]
+    return r
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def table(res: dict) -> str:
+    lines = [
+        f"2.2 s walker evaluations, {res['substeps']} x {res['tick_s'] * 1e3 / res['substeps']:g} ms physics steps "
+        f"per {res['tick_s'] * 1e3:g} ms tick",
+        f"JAX device: {res['device']}    CPU: {res['cpu']} ({res['cpu_count']} cores)",
+        "",
+        f"{'batch':>6} {'compile s':>10} {'1st call s':>11} {'evals/s':>10} {'evals/s 2dev':>13} {'compile s 2dev':>15}",
+    ]
+    two, c2 = res.get("evals_per_s_2dev", {}), res.get("compile_s_2dev", {})
+    for k in res["evals_per_s"]:
+        e2 = f"{two[k]:13.1f}" if k in two else f"{'-':>13}"
+        cc = f"{c2[k]:15.2f}" if k in c2 else f"{'-':>15}"
+        lines.append(f"{k:>6} {res['compile_s'][k]:10.2f} {res['first_call_s'][k]:11.2f} {res['evals_per_s'][k]:10.1f} {e2} {cc}")
+    p = res["peer"]
+    lines += [
+        "",
+        f"MuJoCo peer ({p['workers']} processes, {p['evals']} evals in {p['wall_s']:.2f} s): "
+        f"{res['peer_evals_per_s']:.1f} evals/s   "
+        f"[finite {p['finite_frac']:.0%}, fell {p['fell_frac']:.0%}, heel strikes/leg {p['heel_strikes_mean'][0]:.1f}/{p['heel_strikes_mean'][1]:.1f}]",
+        f"best JAX: {res['best_jax_evals_per_s']:.1f} evals/s ({res['best_jax']})   ratio vs peer: {res['ratio_vs_peer']:.1f}x",
+        f"peak RSS: {res['peak_rss_mb']:.0f} MB (1 device), {res.get('peak_rss_mb_2dev', float('nan')):.0f} MB (2-device child)",
+    ]
+    return "\n".join(lines)
+
+
+def parse_batches(s: str):
+    out = [int(x) for x in s.split(",") if x.strip()]
+    if not out or min(out) < 1:
+        raise argparse.ArgumentTypeError(f"batches must be positive integers, got {s!r}")
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description="JAX rollout throughput vs a C MuJoCo + NumPy peer")
+    ap.add_argument("--json", action="store_true", help="print one JSON object on stdout (the table goes to stderr)")
+    ap.add_argument("--batches", type=parse_batches, default=list(DEFAULT_BATCHES))
+    ap.add_argument("--repeats", type=int, default=3, help="steady-state executions per batch size (best is kept)")
+    ap.add_argument("--peer-evals", type=int, default=0, help=f"peer evaluations (default: ~{PEER_TARGET_S:g} s worth, >= {PEER_MIN_EVALS})")
+    ap.add_argument("--workers", type=int, default=None, help="peer processes (default os.cpu_count())")
+    ap.add_argument("--cache", action="store_true", help="allow the persistent JAX compilation cache")
+    ap.add_argument("--devices", type=int, default=1, help=argparse.SUPPRESS)  # internal: the 2-device child
+    a = ap.parse_args(argv)
+
+    if not a.cache:
+        os.environ["HPCJAX_NO_CACHE"] = "1"  # before hpcjax is imported
+    if a.devices > 1:  # internal child mode: only the JAX measurement, JSON on stdout
+        flag = f"--xla_force_host_platform_device_count={a.devices}"
+        if flag not in os.environ.get("XLA_FLAGS", ""):
+            os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
+        os.environ.setdefault("JAX_PLATFORMS", "cpu")
+        print(json.dumps(jax_bench(a.batches, a.repeats, a.devices)))
+        return 0
+
+    one = jax_bench(a.batches, a.repeats, 1)
+    two = jax_bench_2dev(a.batches, a.repeats, a.cache)
+    peer = peer_bench(a.peer_evals, a.workers)
+
+    best_k1 = max(one["evals_per_s"], key=one["evals_per_s"].get)
+    best = (one["evals_per_s"][best_k1], f"batch {best_k1}, 1 device")
+    if two["evals_per_s"]:
+        best_k2 = max(two["evals_per_s"], key=two["evals_per_s"].get)
+        if two["evals_per_s"][best_k2] > best[0]:
+            best = (two["evals_per_s"][best_k2], f"batch {best_k2}, 2 host devices")
+    res = {
+        "evals_per_s": one["evals_per_s"],
+        "compile_s": one["compile_s"],
+        "first_call_s": one["first_call_s"],
+        "best_call_s": one["best_call_s"],
+        "valid_frac": one["valid_frac"],
+        "evals_per_s_2dev": two["evals_per_s"],
+        "compile_s_2dev": two["compile_s"],
+        "device_2dev": two["device"],
+        "peak_rss_mb_2dev": two["peak_rss_mb"],
+        "peer_evals_per_s": peer["evals_per_s"],
+        "ratio_vs_peer": best[0] / peer["evals_per_s"],
+        "best_jax_evals_per_s": best[0],
+        "best_jax": best[1],
+        "peak_rss_mb": peak_rss_mb(),
+        "substeps": one["substeps"],
+        "tick_s": one["tick_s"],
+        "duration_s": one["duration_s"],
+        "device": one["device"],
+        "cpu": cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "repeats": a.repeats,
+        "compile_cache": bool(a.cache),
+        "jax_version": one["jax_version"],
+        "peer": peer,
+    }
+    if a.json:
+        print(table(res), file=sys.stderr)
+        print(json.dumps(res))
+    else:
+        print(table(res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

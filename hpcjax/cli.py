@@ -1,0 +1,95 @@
+"""The `hpcjax` command: simulate, train, report, reproduce, sweep."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+HUMAN_ACTION_LIMIT = 0.25  # m: beyond this the hip-amplitude mapping leaves its tested range
+
+
+class UsageError(ValueError):
+    pass
+
+
+def _simulate(args) -> int:
+    from hpcjax import io
+    from hpcjax.sim import tasks
+
+    imp = io.parse_impedance(args.impedance, args.row)
+    task = tasks.get(args.task)
+    v = float(args.human_action)
+    if not math.isfinite(v) or abs(v) > HUMAN_ACTION_LIMIT:
+        raise UsageError(f"--human-action {args.human_action}: must be finite and within ±{HUMAN_ACTION_LIMIT} m")
+
+    import jax
+    import numpy as np
+
+    from hpcjax.control import fsic
+    from hpcjax.report import gait as gait_report
+    from hpcjax.sim import model, rollout
+
+    w = model.load()
+    cfg = rollout.SimConfig(substeps=args.substeps, backend=args.backend)
+    trace = jax.jit(lambda i, a: rollout.simulate(w, cfg, task, i, a))(imp, v)
+    g = jax.jit(lambda tr: rollout.gait_features(cfg, tr))(trace)
+    trace, g = jax.tree.map(np.asarray, (trace, g))
+    d = gait_report.gait_dict(g)
+    d["task"] = args.task
+    d["human_action_m"] = v
+    d["impedance"] = dict(zip(fsic.COLUMNS, map(float, imp)))
+    if args.trace_csv:
+        gait_report.write_trace_csv(args.trace_csv, trace)
+    if args.plot:
+        gait_report.plot_knees(args.plot, trace, g, title=f"task={args.task}")
+    if args.json:
+        print(json.dumps(d, indent=2))
+    else:
+        print(f"valid: {d['valid']}   task: {args.task}   human action: {v:+.3f} m")
+        print(f"{'phase':6s} {'prosthetic peak':>16s} {'intact peak':>12s} {'dur P':>7s} {'dur I':>7s} {'status':>6s}")
+        for ph in d["status"]:
+            p, i = d["prosthetic"][ph], d["intact"][ph]
+            fmt = lambda x, f: "nan" if x is None else format(x, f)
+            print(f"{ph:6s} {fmt(p['peak_deg'], '16.2f')} {fmt(i['peak_deg'], '12.2f')} "
+                  f"{fmt(p['duration_frac'], '7.3f')} {fmt(i['duration_frac'], '7.3f')} {d['status'][ph]:+6d}")
+        print(f"heel strikes  prosthetic {d['heel_strikes_s']['prosthetic']}  intact {d['heel_strikes_s']['intact']}")
+        print(f"stance time   prosthetic {d['stance_time_s']['prosthetic']}  intact {d['stance_time_s']['intact']}")
+        print(f"step length   prosthetic {d['step_length_m']['prosthetic']}  intact {d['step_length_m']['intact']}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hpcjax", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("simulate", help="one 2.2 s evaluation of an impedance")
+    s.add_argument("--impedance", default="target", help="'target', 12 comma-separated numbers, or a CSV file (with --row)")
+    s.add_argument("--row", type=int, default=None, help="row of the impedance CSV (default 0)")
+    s.add_argument("--task", default="level", help="level | fast | ramp")
+    s.add_argument("--human-action", default="0.0", help="desired step-length offset v in metres")
+    s.add_argument("--json", action="store_true", help="print the features as JSON")
+    s.add_argument("--trace-csv", help="write time, knees, hips and pelvis x/y to this CSV")
+    s.add_argument("--plot", help="write a knee-profile PNG with the phases shaded")
+    s.add_argument("--substeps", type=int, default=2, help="physics steps per 1 ms control tick")
+    s.add_argument("--backend", default="analytic", choices=["analytic", "mjx"], help="rigid-body terms: closed form or MJX")
+    s.set_defaults(run=_simulate)
+
+    from hpcjax import cli_train
+
+    cli_train.add_commands(sub)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.run(args)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"hpcjax {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""Small file helpers shared by the CLI, training and reports: atomic writes, impedance input."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from hpcjax.control import fsic
+
+
+def atomic_write_bytes(path, data: bytes) -> None:
+    """Write to a temporary file beside `path`, fsync, then rename over it: a reader never
+    sees a half-written file and a crash never destroys the previous version."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def atomic_write_json(path, obj) -> None:
+    atomic_write_text(path, json.dumps(obj, indent=2, allow_nan=True) + "\n")
+
+
+def read_impedance_csv(path) -> np.ndarray:
+    """(N, 12) impedances from a CSV with a header naming the 12 columns (an extra index
+    column such as `row` is ignored)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"impedance file not found: {path}")
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{path}: no impedance rows")
+    missing = [c for c in fsic.COLUMNS if c not in rows[0]]
+    if missing:
+        raise ValueError(f"{path}: missing columns {', '.join(missing)}")
+    try:
+        a = np.array([[float(r[c]) for c in fsic.COLUMNS] for r in rows])
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{path}: non-numeric impedance value ({e})") from None
+    return fsic.validate_impedance(a, name=str(path))
+
+
+def parse_rows(spec: str | None, n: int) -> list[int]:
+    """'A:B' (half-open), 'A' or 'A,B,C' -> row indices, checked against the file's n rows."""
+    if spec is None or spec == "":
+        return list(range(n))
+    try:
+        if ":" in spec:
+            a, b = spec.split(":", 1)
+            rows = list(range(int(a or 0), int(b) if b else n))
+        else:
+            rows = [int(x) for x in spec.split(",")]
+    except ValueError:
+        raise ValueError(f"rows {spec!r}: expected A:B, A or A,B,C") from None
+    if not rows:
+        raise ValueError(f"rows {spec!r} select no row")
+    bad = [r for r in rows if r < 0 or r >= n]
+    if bad:
+        raise ValueError(f"rows {spec!r} out of range: the file has rows 0..{n - 1}")
+    return rows
+
+
+def parse_impedance(spec: str, row: int | None = None) -> np.ndarray:
+    """'target', a CSV path (with `row`), or 12 comma-separated numbers."""
+    if spec == "target":
+        return fsic.TARGET.copy()
+    if spec.endswith(".csv") or Path(spec).is_file():
+        table = read_impedance_csv(spec)
+        r = 0 if row is None else row
+        if not 0 <= r < len(table):
+            raise ValueError(f"--row {r} out of range: {spec} has rows 0..{len(table) - 1}")
+        return table[r]
+    try:
+        vals = [float(x) for x in spec.split(",")]
+    except ValueError:
+        raise ValueError(f"impedance {spec!r}: expected 'target', a CSV file or 12 comma-separated numbers") from None
+    return fsic.validate_impedance(vals)

@@ -1,0 +1,232 @@
+"""Direct heuristic dynamic programming (dHDP) for the four phase controllers, as pure JAX.
+
+Each gait phase has its own critic Q(x, v, u), robot actor u = pi_u(x) and human actor
+v = pi_v(z). One learning step (`update`), for each phase at once (vmap over phases):
+
+1. critic: gradient steps on 0.5 eps^2, eps = U + gamma Q(x', pi_v(z'), pi_u(x')) - Q(x, v, u),
+   the target held constant (stop_gradient) and recomputed with the current weights at
+   each epoch;
+2. actors: gradient steps on 0.5 Q(x, pi_v(z), pi_u(x))^2 through the new critic (whose
+   weights stay fixed), robot and human together, each with its own learning rate.
+
+Each stage is a bounded `lax.while_loop` (at most `max_epochs` steps, stopping once the loss
+is below its tolerance). Under vmap a while_loop runs until every lane has stopped, so each
+lane carries a done flag and freezes once it is done: results do not depend on the batch.
+
+Units: the networks see actions in [-1, 1]; `scale_actions` maps them to impedance
+increments and a step-length offset. `use_human=False` is the "wout/human" learner: v is 0
+everywhere (critic input, target and cost) and the human actor is never trained.
+
+Everything is jittable and vmappable over seeds and over the traced fields of DHDPConfig.
+"""
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+from flax import struct
+
+from hpcjax.learn import networks as nets
+
+N_PHASES = 4
+# (K, B, theta_e) bounds per phase (STF, STE, SWF, SWE), from the authors' scripts
+ACTION_BOUNDS = ((0.1, 0.01, 0.02), (0.01, 0.01, 0.02), (0.005, 0.001, 0.02), (0.005, 0.001, 0.02))
+
+
+@struct.dataclass
+class DHDPConfig:
+    """Hyper-parameters with the reference defaults. Traced fields can be swept by vmap
+    without a recompile; the static ones (shapes, loop bounds) are part of the jit key."""
+
+    lr_critic: float = 0.1
+    lr_robot: float = 0.1
+    lr_human: float = 0.1
+    gamma: float = 0.95
+    # stage cost U = x^T diag(R_x) x + R_v v^2 + u^T diag(R_u) u + mu h^2 (x: dtau, dlam, dP, dD)
+    R_x: jnp.ndarray = struct.field(default_factory=lambda: 25.0 * jnp.array([0.25, 0.25, 1.0, 1.0]))
+    R_u: jnp.ndarray = struct.field(default_factory=lambda: 25.0 * 0.01 * jnp.ones(3))
+    R_v: float = 25.0 * 0.1
+    mu: float = 25.0
+    human_bound: float = 0.05  # m of step length per unit human action
+    lam_ref: float = 0.75  # m, reference step length lambda_o
+    action_bounds: jnp.ndarray = struct.field(default_factory=lambda: jnp.array(ACTION_BOUNDS))
+    critic_tol: float = 1e-3  # stop once 0.5 eps^2 < critic_tol
+    actor_tol: float = 1e-2  # stop once 0.5 Q^2 < actor_tol
+    actuator_noise: float = 0.01  # exploration, in units of the action bound
+    max_epochs: int = struct.field(pytree_node=False, default=100)
+    n_hidden: int = struct.field(pytree_node=False, default=6)
+
+
+@struct.dataclass
+class DHDPState:
+    """Per-phase networks, each weight with a leading axis of N_PHASES."""
+
+    critic: dict
+    robot: dict
+    human: dict
+
+
+# ----------------------------------------------------------------------------- set-up
+
+
+def init(key, cfg: DHDPConfig = DHDPConfig()) -> DHDPState:
+    """Fresh networks for the four phases (independent keys per phase)."""
+    return DHDPState(**nets.init_networks(key, N_PHASES, cfg.n_hidden))
+
+
+def act(state: DHDPState, x, z, use_human: bool = True):
+    """Greedy actions in [-1, 1]: x (4, 4), z (2,) -> u (4, 3), v (4,) (zeros without human)."""
+    u = jax.vmap(nets.actor_apply)(state.robot, x)
+    v = jax.vmap(nets.actor_apply, in_axes=(0, None))(state.human, z)[:, 0]
+    return u, v * use_human
+
+
+def scale_actions(cfg: DHDPConfig, u, v):
+    """Network units to plant units: u (4, 3) -> impedance increments u * bounds; v (4,) ->
+    step-length offsets v * human_bound (m). How four phases' v make one offset is the
+    caller's choice (e.g. their mean)."""
+    return u * cfg.action_bounds, v * cfg.human_bound
+
+
+def explore(key, u_scaled, bounds, in_band_mask, scale):
+    """Actuator noise scale * bounds * N(0, 1) on phases not yet in the success band
+    (in_band_mask (4,) bool); u_scaled and bounds (4, 3) in impedance units."""
+    noise = scale * bounds * jax.random.normal(key, jnp.shape(u_scaled))
+    return u_scaled + jnp.where(jnp.asarray(in_band_mask)[:, None], 0.0, noise)
+
+
+def human_target(cfg: DHDPConfig, lam_intact):
+    """vbar = clip((lam_i - lam_o) / human_bound, -1, 1): the action the human should take."""
+    return jnp.clip((lam_intact - cfg.lam_ref) / cfg.human_bound, -1.0, 1.0)
+
+
+def stage_cost(cfg: DHDPConfig, x, u, v, lam_intact, use_human: bool = True):
+    """Paper eq. 7 per phase: x (..., 4), u (..., 3), v (...) in network units -> U (...).
+    Without the human, v and the h-term are dropped (R_v = mu = 0)."""
+    h = v - human_target(cfg, lam_intact)
+    U = jnp.sum(cfg.R_x * x**2, -1) + jnp.sum(cfg.R_u * u**2, -1)
+    return U + use_human * (cfg.R_v * v**2 + cfg.mu * h**2)
+
+
+# ----------------------------------------------------------------------------- losses (one phase)
+
+
+def td_error(critic, robot, human, cfg: DHDPConfig, x, v, u, U, x_next, z_next,
+             terminal=False, use_human: bool = True):
+    """eps = U + gamma Q(x', pi_v(z'), pi_u(x')) - Q(x, v, u) for one phase; the target is a
+    constant for differentiation (semi-gradient TD), so only Q(x, v, u) is fitted."""
+    v_next = nets.actor_apply(human, z_next)[0] * use_human
+    q_next = nets.critic_apply(critic, x_next, v_next, nets.actor_apply(robot, x_next))
+    target = lax.stop_gradient(U + cfg.gamma * (1.0 - terminal) * q_next)
+    return target - nets.critic_apply(critic, x, v * use_human, u)
+
+
+def critic_loss(critic, robot, human, cfg, x, v, u, U, x_next, z_next, terminal=False,
+                use_human: bool = True):
+    """0.5 eps^2 (see td_error)."""
+    return 0.5 * td_error(critic, robot, human, cfg, x, v, u, U, x_next, z_next, terminal, use_human) ** 2
+
+
+def actor_loss(robot, human, critic, x, z, use_human: bool = True):
+    """0.5 Q(x, pi_v(z), pi_u(x))^2 for one phase: drives the predicted cost-to-go to 0."""
+    v = nets.actor_apply(human, z)[0] * use_human
+    return 0.5 * nets.critic_apply(critic, x, v, nets.actor_apply(robot, x)) ** 2
+
+
+# ----------------------------------------------------------------------------- update
+
+
+def _descend(loss_fn, params: tuple, lrs: tuple, tol, max_epochs: int, frozen):
+    """Plain gradient descent on loss_fn(params) (params: a tuple of pytrees, one learning
+    rate each) for at most max_epochs steps, stopping once the loss is below tol or not
+    finite. A lane that is done (or starts frozen) keeps its weights: batch-independent.
+    Returns (params, steps taken, final loss)."""
+    grad_fn = jax.value_and_grad(lambda p: loss_fn(*p))
+
+    def cond(c):
+        k, _, done = c
+        return (k < max_epochs) & ~done
+
+    def body(c):
+        k, p, done = c
+        loss, g = grad_fn(p)
+        done = done | (loss < tol) | ~jnp.isfinite(loss)
+        stepped = tuple(jax.tree.map(lambda w, dw: w - lr * dw, pi, gi) for pi, gi, lr in zip(p, g, lrs))
+        p = jax.tree.map(lambda old, new: jnp.where(done, old, new), p, stepped)
+        return k + jnp.where(done, 0, 1), p, done
+
+    k, params, _ = lax.while_loop(cond, body, (jnp.int32(0), tuple(params), frozen))
+    return params, k, loss_fn(*params)
+
+
+def _update_phase(use_human, max_epochs, cfg, critic, robot, human, x, z, u, v, U, x_next, z_next,
+                  skip, terminal):
+    """Critic then actors for one phase; a skipped phase keeps its weights."""
+    (critic,), k_c, e_c = _descend(
+        lambda c: critic_loss(c, robot, human, cfg, x, v, u, U, x_next, z_next, terminal, use_human),
+        (critic,), (cfg.lr_critic,), cfg.critic_tol, max_epochs, skip)
+    (robot, human), k_a, e_a = _descend(
+        lambda r, h: actor_loss(r, h, critic, x, z, use_human),
+        (robot, human), (cfg.lr_robot, cfg.lr_human * use_human), cfg.actor_tol, max_epochs, skip)
+    info = {"critic_epochs": k_c, "actor_epochs": k_a, "critic_error": e_c, "actor_error": e_a}
+    return critic, robot, human, info
+
+
+def _rows_finite(a, n):
+    """(n,) bool: row i of a (leading axis n, or shared when a has no such axis) is finite."""
+    a = jnp.asarray(a)
+    ok = jnp.all(jnp.isfinite(a.reshape(a.shape[0], -1)), 1) if a.ndim and a.shape[0] == n else jnp.all(jnp.isfinite(a))
+    return jnp.broadcast_to(ok, (n,))
+
+
+def update(state: DHDPState, cfg: DHDPConfig, x, z, u, v, U, x_next, z_next, valid=True,
+           terminal=False, use_human: bool = True):
+    """One dHDP learning step on the transition (x, z) --(u, v)--> (x', z') with cost U.
+
+    x, x_next (4, 4); z, z_next (2,); u (4, 3) and v (4,) in network units [-1, 1] (the
+    actions applied, noise included); U (4,); valid (4,) or scalar bool: phases to train;
+    terminal (4,) or scalar: no bootstrap from x'. A phase whose inputs are not finite is
+    skipped (weights unchanged) and reported in info['skipped'].
+
+    Returns (state, info) with info values (4,): critic_epochs, actor_epochs, critic_error
+    (0.5 eps^2 after the critic steps), actor_error (0.5 Q^2 after the actor steps),
+    skipped, finite (all weights finite afterwards; see reinit_if_bad).
+    """
+    n = N_PHASES
+    v = jnp.broadcast_to(jnp.asarray(v, float), (n,)) * use_human
+    ok = jnp.broadcast_to(jnp.asarray(valid, bool), (n,))
+    for a in (x, z, u, v, U, x_next, z_next):
+        ok = ok & _rows_finite(a, n)
+    z_ok = _rows_finite(z, n)[0] & _rows_finite(z_next, n)[0]
+    clean = lambda a: jnp.where(jnp.reshape(ok, (n,) + (1,) * (jnp.ndim(a) - 1)), a, 0.0)
+    x, u, v, U, x_next = map(clean, (x, u, v, U, x_next))
+    z, z_next = (jnp.where(z_ok, a, 0.0) for a in (z, z_next))
+    terminal = jnp.broadcast_to(jnp.asarray(terminal, float), (n,))
+
+    phase = jax.vmap(partial(_update_phase, use_human, cfg.max_epochs),
+                     in_axes=(None, 0, 0, 0, 0, None, 0, 0, 0, 0, None, 0, 0))
+    critic, robot, human, info = phase(cfg, state.critic, state.robot, state.human,
+                                       x, z, u, v, U, x_next, z_next, ~ok, terminal)
+    new = DHDPState(critic=critic, robot=robot, human=human)
+    return new, {**info, "skipped": ~ok, "finite": is_finite(new)}
+
+
+# ----------------------------------------------------------------------------- NaN safety
+
+
+def is_finite(state: DHDPState):
+    """(4,) bool: every weight of the phase's three networks is finite."""
+    leaves = jax.tree.leaves(state)
+    return jnp.stack([jnp.all(jnp.isfinite(w.reshape(w.shape[0], -1)), 1) for w in leaves]).all(0)
+
+
+def reinit_if_bad(key, state: DHDPState, bad_mask_per_phase=False) -> DHDPState:
+    """Fresh networks (from key) for the phases flagged by the caller or whose weights are
+    not finite; the other phases keep theirs."""
+    n_hidden = state.robot["W1"].shape[-2]
+    fresh = DHDPState(**nets.init_networks(key, N_PHASES, n_hidden))
+    bad = jnp.broadcast_to(jnp.asarray(bad_mask_per_phase, bool), (N_PHASES,)) | ~is_finite(state)
+    pick = lambda f, o: jnp.where(bad.reshape((N_PHASES,) + (1,) * (o.ndim - 1)), f, o)
+    return jax.tree.map(pick, fresh, state)

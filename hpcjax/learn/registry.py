@@ -1,0 +1,65 @@
+"""Learning algorithms by name, each a bundle of pure functions with one interface, so a
+trainer can swap them (and COMA or MADDPG can be added with `register`).
+
+An Algorithm's functions (state: any pytree of learner state; x (4, 4), z (2,); actions in
+network units [-1, 1]):
+  init(key, cfg) -> state
+  act(state, x, z) -> (u (4, 3), v (4,))
+  update(state, cfg, x, z, u, v, U, x_next, z_next, valid=True, terminal=False) -> (state, info)
+  cost(cfg, x, u, v, lam_intact) -> U (4,)   (the stage cost this algorithm learns from)
+"""
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+from typing import Callable
+
+from hpcjax.learn import dhdp
+
+
+@dataclasses.dataclass(frozen=True)
+class Algorithm:
+    """Hashable (usable as a jit static argument); the functions are pure and jittable."""
+
+    name: str
+    init: Callable
+    act: Callable
+    update: Callable
+    cost: Callable
+    uses_human: bool
+    description: str = ""
+
+
+def _dhdp(name: str, use_human: bool, description: str) -> Algorithm:
+    return Algorithm(
+        name=name,
+        init=dhdp.init,
+        act=partial(dhdp.act, use_human=use_human),
+        update=partial(dhdp.update, use_human=use_human),
+        cost=partial(dhdp.stage_cost, use_human=use_human),
+        uses_human=use_human,
+        description=description,
+    )
+
+
+ALGORITHMS: dict[str, Algorithm] = {}
+
+
+def register(algorithm: Algorithm) -> Algorithm:
+    """Add an algorithm under its name (a name may be registered once)."""
+    if algorithm.name in ALGORITHMS:
+        raise ValueError(f"algorithm {algorithm.name!r} is already registered")
+    ALGORITHMS[algorithm.name] = algorithm
+    return algorithm
+
+
+register(_dhdp("cmarl", True, "w/human: dHDP robot and human actors sharing one critic per phase"))
+register(_dhdp("single", False, "wout/human: dHDP robot actor only; v = 0 and no h-term in the cost"))
+
+
+def get(name: str) -> Algorithm:
+    """The registered algorithm called name; ValueError naming it and the valid ones."""
+    try:
+        return ALGORITHMS[name]
+    except KeyError:
+        raise ValueError(f"unknown algorithm {name!r}; valid: {', '.join(sorted(ALGORITHMS))}") from None

@@ -1,0 +1,1 @@
+"""Reports: JSON, CSV and figures that people and other tools read."""

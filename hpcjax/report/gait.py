@@ -1,0 +1,97 @@
+"""One evaluation for people and tools: the `simulate --json` contract, the trace CSV and the
+knee-profile figure."""
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+from hpcjax.control.fsic import PHASES
+from hpcjax.io import atomic_write_bytes, atomic_write_text
+
+PHASE_COLOURS = ("#d8e8f5", "#e3f1dc", "#fbe7d0", "#efdff2")
+
+
+def _f(x):
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def gait_dict(g) -> dict:
+    """The JSON contract of `hpcjax simulate --json` (numpy inputs, one evaluation)."""
+    legs = {"prosthetic": g.prosthetic, "intact": g.intact}
+    out = {"valid": bool(g.valid)}
+    for name, k in legs.items():
+        out[name] = {
+            ph: {
+                "peak_rad": _f(k.peak[i]),
+                "peak_deg": _f(np.degrees(k.peak[i])),
+                "peak_time_s": _f(k.peak_time[i]),
+                "duration_frac": _f(k.duration[i]),
+            }
+            for i, ph in enumerate(PHASES)
+        }
+    out["heel_strikes_s"] = {n: [_f(k.transitions[0]), _f(k.transitions[4])] for n, k in legs.items()}
+    out["transitions_s"] = {n: [_f(x) for x in k.transitions] for n, k in legs.items()}
+    out["stance_time_s"] = {n: _f(k.stance) for n, k in legs.items()}
+    out["step_length_m"] = {n: _f(k.step) for n, k in legs.items()}
+    out["cycle_s"] = {n: _f(k.cycle) for n, k in legs.items()}
+    out["status"] = {ph: int(g.status[i]) for i, ph in enumerate(PHASES)}
+    out["cost"] = {ph: _f(g.cost[i]) for i, ph in enumerate(PHASES)}
+    out["peak_error_deg"] = {ph: _f(g.peak_err_deg[i]) for i, ph in enumerate(PHASES)}
+    out["duration_error"] = {ph: _f(g.duration_err[i]) for i, ph in enumerate(PHASES)}
+    out["symmetry_index"] = {"stance": _f(g.stance_si), "step": _f(g.step_si)}
+    out["fell"] = bool(g.fell)
+    out["finite"] = bool(g.finite)
+    return out
+
+
+def write_trace_csv(path, trace) -> None:
+    cols = np.column_stack(
+        [trace.t, trace.q[:, 3], trace.q[:, 2], trace.hip[:, 1], trace.hip[:, 0], trace.q[:, 0], 0.025 + trace.q[:, 1],
+         trace.phase[:, 1], trace.phase[:, 0]]
+    )
+    buf = io.StringIO()
+    buf.write("time_s,prosthetic_knee_rad,intact_knee_rad,prosthetic_hip_rad,intact_hip_rad,pelvis_x_m,pelvis_y_m,prosthetic_phase,intact_phase\n")
+    np.savetxt(buf, cols, delimiter=",", fmt=["%.4f"] + ["%.8g"] * 6 + ["%d", "%d"])
+    atomic_write_text(path, buf.getvalue())
+
+
+def plot_knees(path, trace, g, title: str = "") -> None:
+    """Both knee angles over the run, each leg's FS-IC phases shaded, its analysed cycle and
+    peaks marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    t = trace.t
+    for ax, col, ph_col, feats, name in (
+        (axes[0], 3, 1, g.prosthetic, "prosthetic (right) knee"),
+        (axes[1], 2, 0, g.intact, "intact (left) knee"),
+    ):
+        ph = trace.phase[:, ph_col]
+        edges = np.flatnonzero(np.diff(ph)) + 1
+        starts = np.concatenate([[0], edges])
+        ends = np.concatenate([edges, [len(t) - 1]])
+        for s, e in zip(starts, ends):
+            ax.axvspan(t[s], t[e], color=PHASE_COLOURS[ph[s]], lw=0)
+        ax.plot(t, np.degrees(trace.q[:, col]), color="k", lw=1.4)
+        if bool(feats.complete):
+            ax.axvline(feats.transitions[0], color="0.3", ls="--", lw=0.8)
+            ax.axvline(feats.transitions[4], color="0.3", ls="--", lw=0.8)
+            ax.plot(feats.peak_time, np.degrees(feats.peak), "o", color="crimson", ms=5, label="peaks (analysed cycle)")
+        ax.set_ylabel(f"{name}\nangle (deg)")
+        ax.grid(alpha=0.3)
+    axes[1].set_xlabel("time (s)")
+    handles = [Patch(color=c, label=p) for c, p in zip(PHASE_COLOURS, PHASES)]
+    axes[0].legend(handles=handles, loc="lower left", ncol=4, fontsize=8, framealpha=0.8)
+    status = ", ".join(f"{p} {int(s):+d}" for p, s in zip(PHASES, g.status))
+    fig.suptitle((title + "  " if title else "") + f"valid={bool(g.valid)}  status: {status}", fontsize=10)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())

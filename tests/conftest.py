@@ -1,0 +1,35 @@
+import os
+import sys
+
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=true")
+sys.path.insert(0, os.path.dirname(__file__))
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import hpcjax  # noqa: E402,F401  (float64, compilation cache)
+from hpcjax.sim import model, rollout, tasks  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def walker():
+    return model.load()
+
+
+@pytest.fixture(scope="session")
+def sim_cfg():
+    return rollout.SimConfig()
+
+
+@pytest.fixture(scope="session")
+def simulate_batch(walker, sim_cfg):
+    """jit(vmap(simulate)) on the level task; one compile per batch shape."""
+    f = jax.jit(jax.vmap(lambda imp: rollout.simulate(walker, sim_cfg, tasks.get("level"), imp)))
+
+    def run(imps):
+        tr = f(np.asarray(imps, dtype=np.float64))
+        g = jax.jit(jax.vmap(lambda t: rollout.gait_features(sim_cfg, t)))(tr)
+        return jax.tree.map(np.asarray, tr), jax.tree.map(np.asarray, g)
+
+    return run

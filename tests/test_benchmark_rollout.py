@@ -1,0 +1,85 @@
+"""benchmarks/rollout.py: the JSON contract on tiny settings, and the MuJoCo + NumPy FS-IC peer."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks import mujoco_peer  # noqa: E402
+
+BATCHES = ("1", "4")
+
+
+def _positive(x):
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0
+
+
+@pytest.fixture(scope="module")
+def bench_json():
+    p = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "rollout.py"), "--json",
+         "--batches", ",".join(BATCHES), "--repeats", "1", "--peer-evals", "2"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )
+    assert p.returncode == 0, p.stderr[-4000:]
+    return json.loads(p.stdout)  # stdout is exactly one JSON object
+
+
+def test_json_contract(bench_json):
+    r = bench_json
+    for key in ("evals_per_s", "compile_s", "first_call_s"):
+        assert sorted(r[key]) == sorted(BATCHES), key
+        assert all(_positive(v) for v in r[key].values()), (key, r[key])
+    # the 2-device split keeps the batch sizes that divide over 2 devices
+    assert sorted(r["evals_per_s_2dev"]) == ["4"]
+    assert all(_positive(v) for v in r["evals_per_s_2dev"].values())
+    assert r["device_2dev"].startswith("2 x cpu")
+    for key in ("peer_evals_per_s", "ratio_vs_peer", "peak_rss_mb", "substeps", "tick_s"):
+        assert _positive(r[key]), (key, r[key])
+    assert r["substeps"] == 2 and r["tick_s"] == pytest.approx(1e-3)
+    assert isinstance(r["device"], str) and r["device"]
+    best = max(list(r["evals_per_s"].values()) + list(r["evals_per_s_2dev"].values()))
+    assert r["ratio_vs_peer"] == pytest.approx(best / r["peer_evals_per_s"])
+    assert r["peer"]["evals"] == 2 and r["peer"]["finite_frac"] == 1.0
+    assert all(v == 1.0 for v in r["valid_frac"].values())  # +-5 % around the target walks
+
+
+def test_peer_spline_matches_hpcjax():
+    from hpcjax.sim import model, spline
+
+    w = model.load()
+    cfg = mujoco_peer.setup()
+    t = np.linspace(0.0, 2.2, 97)
+    y, yd = mujoco_peer.spline_eval(cfg["hip_r"], t)
+    yj, ydj, _ = spline.evaluate(w.hip_r, t)
+    np.testing.assert_allclose(y, np.asarray(yj), atol=1e-12)
+    np.testing.assert_allclose(yd, np.asarray(ydj), atol=1e-10)
+
+
+def test_mujoco_peer_walks():
+    cfg = mujoco_peer.setup()
+    peer = mujoco_peer.Peer(cfg)
+    assert peer.substeps == 2 and peer.m.opt.timestep == 0.0005 and peer.ticks == 2200
+    r = peer.evaluate(cfg["target"], record=True)
+    assert r["finite"] and not r["fell"]
+    assert np.all(np.isfinite(r["knee"]))
+    assert r["distance"] > 1.0  # it walks forward
+    assert min(r["heel_strikes"]) >= 1
+    assert r["phases_visited"] == [[0, 1, 2, 3], [0, 1, 2, 3]]
+    ph = r["phase"].astype(int)
+    assert list(ph[0]) == [mujoco_peer.SWF, mujoco_peer.STF]  # left starts in swing, right in stance
+    for leg in range(2):
+        changes = np.flatnonzero(np.diff(ph[:, leg]))
+        assert len(changes) >= 4
+        # phases only ever advance one step around STF -> STE -> SWF -> SWE -> STF
+        assert np.all((ph[changes + 1, leg] - ph[changes, leg]) % 4 == 1)
+    # knees flex in swing and stay inside the joint range
+    assert r["knee"].min() > -2.45 and r["knee"].min() < np.radians(-40)

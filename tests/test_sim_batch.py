@@ -1,0 +1,149 @@
+"""Vectorisation, tasks, the human channel, MJX agreement and input checks of the simulator."""
+import json
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hpcjax.control import fsic
+from hpcjax.sim import dynamics, model, rollout, tasks
+
+
+def test_batch_of_256_compiles_once_and_matches_unbatched(walker, sim_cfg):
+    traces = []
+
+    def ev(imp):
+        traces.append(1)  # counts traces: runs only while tracing
+        return rollout.evaluate(walker, sim_cfg, tasks.get("level"), imp)
+
+    key = jax.random.PRNGKey(3)
+    imps = jnp.asarray(fsic.TARGET) * (1 + 0.08 * jax.random.uniform(key, (256, 12), minval=-1, maxval=1))
+    batched = jax.jit(jax.vmap(ev))
+    g = jax.tree.map(np.asarray, batched(imps))
+    g2 = jax.tree.map(np.asarray, batched(imps[::-1]))
+    assert len(traces) == 1
+    single = jax.jit(ev)
+    leaves = lambda x: [np.asarray(a, dtype=np.float64) for a in jax.tree.leaves(x)]
+    for i in range(256):
+        one = leaves(single(imps[i]))
+        for a, b, c in zip(one, leaves(jax.tree.map(lambda x: x[i], g)), leaves(jax.tree.map(lambda x: x[255 - i], g2))):
+            assert np.allclose(a, b, atol=1e-5, rtol=0, equal_nan=True)
+            assert np.allclose(a, c, atol=1e-5, rtol=0, equal_nan=True)
+    assert len(traces) == 2  # the unbatched function compiled once too
+
+
+def test_task_params_vmap(walker, sim_cfg):
+    f = jax.jit(jax.vmap(lambda t, v: rollout.evaluate(walker, sim_cfg, t, fsic.TARGET, v)))
+    names = ["level", "fast", "ramp"]
+    g = jax.tree.map(np.asarray, f(tasks.stack([tasks.get(n) for n in names]), jnp.zeros(3)))
+    level, fast, ramp = 0, 1, 2
+    assert g.valid.all()
+    # faster hips: a shorter gait cycle on both legs
+    assert g.prosthetic.cycle[fast] < 0.93 * g.prosthetic.cycle[level]
+    assert g.intact.cycle[fast] < 0.93 * g.intact.cycle[level]
+    # uphill: more stance flexion
+    assert g.prosthetic.peak[ramp, fsic.STF] < g.prosthetic.peak[level, fsic.STF] - np.radians(5)
+    assert g.intact.peak[ramp, fsic.STF] < g.intact.peak[level, fsic.STF] - np.radians(5)
+
+
+def test_human_action_moves_step_length_monotonically(walker, sim_cfg):
+    vs = jnp.linspace(-0.1, 0.1, 9)
+    f = jax.jit(jax.vmap(lambda v: rollout.evaluate(walker, sim_cfg, tasks.get("level"), fsic.TARGET, v)))
+    g = jax.tree.map(np.asarray, f(vs))
+    assert g.valid.all()
+    for steps in (g.prosthetic.step, g.intact.step):
+        assert np.all(np.diff(steps) > 0), steps
+    slope = np.polyfit(np.asarray(vs), g.prosthetic.step, 1)[0]
+    assert 0.7 < slope < 1.3  # about one metre of step length per metre of v
+
+
+def test_unwalkable_impedance_is_flagged_not_crashing(walker, sim_cfg):
+    limp = np.zeros(12)  # no knee impedance at all: the knees buckle
+    bad = jax.tree.map(np.asarray, jax.jit(lambda i: rollout.evaluate(walker, sim_cfg, tasks.get("level"), i))(limp))
+    assert not bad.valid
+    assert (bad.status == -1).all() and (bad.cost == 1.0).all()
+
+
+def test_sensor_noise_from_key(walker, sim_cfg):
+    f = jax.jit(lambda k: rollout.evaluate(walker, sim_cfg, tasks.get("level"), fsic.TARGET, 0.0, k))
+    a, b = f(jax.random.PRNGKey(0)), f(jax.random.PRNGKey(1))
+    clean = rollout.evaluate(walker, sim_cfg, tasks.get("level"), fsic.TARGET)
+    assert not np.allclose(a.peak_err_deg, b.peak_err_deg)
+    noise = np.asarray(a.peak_err_deg - clean.peak_err_deg)
+    assert np.all(np.abs(noise) < 6 * rollout.SENSOR_NOISE_DEG) and np.any(noise != 0)
+    np.testing.assert_allclose(a.duration_err, clean.duration_err)
+
+
+def test_mjx_terms_match_closed_form(walker):
+    from mujoco import mjx
+
+    from hpcjax.sim import mjx_terms
+
+    mx = mjx.put_model(model.load_mujoco())
+    key = jax.random.PRNGKey(0)
+    for i in range(4):
+        k1, k2, key = jax.random.split(key, 3)
+        q = walker.q0 + 0.2 * jax.random.normal(k1, (4,))
+        v = walker.v0 + jax.random.normal(k2, (4,))
+        hip = dynamics.hips(walker, tasks.get("level"), 0.31 * i, 1.0 + 0.05 * i)
+        m1, f1 = mjx_terms.rigid_terms(mx, q, v, hip)
+        np.testing.assert_allclose(m1, dynamics.mass_matrix(walker, q, hip), atol=1e-12)
+        np.testing.assert_allclose(f1, dynamics.rigid_forces(walker, q, v, hip), atol=1e-10)
+
+
+def test_mjx_backend_rollout_agrees(walker):
+    cfg_a = rollout.SimConfig(duration=0.3)
+    cfg_m = rollout.SimConfig(duration=0.3, backend="mjx")
+    ta = rollout.simulate(walker, cfg_a, tasks.get("level"), fsic.TARGET)
+    tm = jax.jit(lambda i: rollout.simulate(walker, cfg_m, tasks.get("level"), i))(fsic.TARGET)
+    np.testing.assert_allclose(np.asarray(tm.q), np.asarray(ta.q), atol=1e-9)
+
+
+def test_hip_spline_matches_opensim(walker):
+    import reference as ref
+
+    run = ref.opensim_runs()[0][1]["traces_300Hz"]
+    t = np.array(run["t"])
+    h = np.asarray(jax.vmap(lambda tt: dynamics.hips(walker, tasks.get("level"), tt, 1.0)[0])(t))
+    np.testing.assert_allclose(h[:, 0], run["LHip_rz"], atol=1e-6)
+    np.testing.assert_allclose(h[:, 1], run["RHip_rz"], atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--impedance", "1,2,3"], "expected 12 values"),
+        (["--impedance", "nan," + ",".join(["1"] * 11)], "NaN"),
+        (["--impedance=-1," + ",".join(["1"] * 11)], "STF_K"),
+        (["--task", "moon"], "unknown task 'moon'"),
+        (["--impedance", "missing.csv"], "not found"),
+        (["--human-action", "nan"], "human-action"),
+    ],
+)
+def test_simulate_cli_rejects_bad_input(args, message, capsys):
+    from hpcjax import cli
+
+    assert cli.main(["simulate", *args]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_simulate_cli_json_trace_plot(tmp_path):
+    csv_path, png = tmp_path / "t.csv", tmp_path / "k.png"
+    out = subprocess.run(
+        [sys.executable, "-m", "hpcjax.cli", "simulate", "--json", "--trace-csv", str(csv_path), "--plot", str(png)],
+        capture_output=True, text=True, check=True,
+    )
+    d = json.loads(out.stdout)
+    assert d["valid"] is True
+    for leg in ("prosthetic", "intact"):
+        for ph in fsic.PHASES:
+            assert set(d[leg][ph]) >= {"peak_rad", "duration_frac"}
+        assert len(d["heel_strikes_s"][leg]) == 2
+        assert d["stance_time_s"][leg] > 0.4 and d["step_length_m"][leg] > 0.6
+    assert set(d["status"]) == set(fsic.PHASES)
+    rows = np.loadtxt(csv_path, delimiter=",", skiprows=1)
+    assert rows.shape == (2200, 9) and np.isfinite(rows).all()
+    assert png.stat().st_size > 20_000
