@@ -234,36 +234,42 @@ def _run_chunk(imps):
     return [_PEER.evaluate(x) for x in imps]
 
 
-def run_pool(cfg: dict, impedances, workers: int | None = None) -> dict:
+def run_pool(cfg: dict, impedances, workers: int | None = None, rounds: int = 1) -> dict:
     """Evaluate `impedances` (N, 12) over `workers` processes (default os.cpu_count()), one
-    share each. The timed region is the evaluations only (the pool is started and every
-    worker has loaded the model before the clock starts)."""
+    share each, `rounds` times on the same pool; `evals_per_s` is the best round's (as the
+    JAX side keeps its best repeat). The timed region is the evaluations only: the pool is
+    started and every worker has loaded the model before the clock starts."""
     impedances = np.asarray(impedances, dtype=np.float64).reshape(-1, 12)
     workers = max(1, int(workers or os.cpu_count() or 1))
     workers = min(workers, len(impedances))
     ctx = mp.get_context("spawn")  # the parent may hold JAX threads: never fork it
+    walls = []
     with ctx.Pool(workers, initializer=_init_worker, initargs=(cfg,)) as pool:
         pool.map(_ready, range(4 * workers), chunksize=1)  # workers up and initialised
         shares = [s for s in np.array_split(impedances, workers) if len(s)]
-        t0 = time.perf_counter()
-        results = pool.map(_run_chunk, shares, chunksize=1)
-        wall = time.perf_counter() - t0
+        for _ in range(max(1, int(rounds))):
+            t0 = time.perf_counter()
+            results = pool.map(_run_chunk, shares, chunksize=1)
+            walls.append(time.perf_counter() - t0)
     flat = [r for share in results for r in share]
     return {
         "evals": len(flat),
         "workers": workers,
-        "wall_s": wall,
-        "evals_per_s": len(flat) / wall,
+        "rounds": len(walls),
+        "wall_s": min(walls),
+        "wall_s_rounds": walls,
+        "evals_per_s": len(flat) / min(walls),
+        "evals_per_s_mean": len(flat) * len(walls) / sum(walls),
         "results": flat,
     }
 
 
-def benchmark(n_evals: int = 32, workers: int | None = None, seed: int = 0, spread: float = 0.05) -> dict:
+def benchmark(n_evals: int = 32, workers: int | None = None, seed: int = 0, spread: float = 0.05, rounds: int = 1) -> dict:
     """Peer throughput on `n_evals` impedances: the target perturbed by +-spread (fixed seed)."""
     cfg = setup()
     rng = np.random.default_rng(seed)
     imps = cfg["target"] * (1.0 + rng.uniform(-spread, spread, size=(n_evals, 12)))
-    out = run_pool(cfg, imps, workers)
+    out = run_pool(cfg, imps, workers, rounds)
     res = out.pop("results")
     out["finite_frac"] = float(np.mean([r["finite"] for r in res]))
     out["fell_frac"] = float(np.mean([r["fell"] for r in res]))

@@ -13,8 +13,9 @@ Measured, in this order and never concurrently:
      process of this script (`--devices 2`) sets XLA_FLAGS=--xla_force_host_platform_device_count=2
      before JAX is imported and shards the batch with NamedSharding over a ('batch',) mesh.
      Batch sizes not divisible by 2 are left out there.
-  3. The MuJoCo peer: `peer_evals_per_s` over os.cpu_count() worker processes; by default
-     enough evaluations for about 10 s (at least 32).
+  3. The MuJoCo peer: `peer_evals_per_s` over os.cpu_count() worker processes, best of
+     --peer-rounds (3) timed rounds of --peer-evals evaluations each (by default about 4 s
+     worth per round, at least 32).
 Impedances: fsic.TARGET perturbed uniformly by +-5 % (fixed seed), the same rows for all.
 `ratio_vs_peer` = best JAX evals/s (any batch size, 1 or 2 devices) / peer evals/s.
 `peak_rss_mb` is the peak resident memory of the main (single-device JAX) process.
@@ -39,8 +40,9 @@ if str(ROOT) not in sys.path:  # `python3 benchmarks/rollout.py` puts benchmarks
 DEFAULT_BATCHES = (1, 16, 64, 256, 1024)
 SEED = 0
 SPREAD = 0.05
-PEER_TARGET_S = 10.0
+PEER_TARGET_S = 4.0  # per round
 PEER_MIN_EVALS = 32
+PEER_ROUNDS = 3
 
 
 def impedances(n: int, seed: int = SEED, spread: float = SPREAD):
@@ -159,7 +161,7 @@ def jax_bench_2dev(batches, repeats: int, cache: bool, timeout: float = 1800.0) 
 # ----------------------------------------------------------------------------- peer
 
 
-def peer_bench(n_evals: int | None, workers: int | None) -> dict:
+def peer_bench(n_evals: int | None, workers: int | None, rounds: int = PEER_ROUNDS) -> dict:
     import numpy as np
 
     from benchmarks import mujoco_peer
@@ -174,7 +176,7 @@ def peer_bench(n_evals: int | None, workers: int | None) -> dict:
         one = time.perf_counter() - t
         n_evals = max(PEER_MIN_EVALS, int(math.ceil(PEER_TARGET_S * workers / one)))
     imps = impedances(n_evals)
-    r = mujoco_peer.run_pool(cfg, imps, workers)
+    r = mujoco_peer.run_pool(cfg, imps, workers, rounds)
     res = r.pop("results")
     r["finite_frac"] = float(np.mean([x["finite"] for x in res]))
     r["fell_frac"] = float(np.mean([x["fell"] for x in res]))
@@ -204,7 +206,7 @@ def table(res: dict) -> str:
     p = res["peer"]
     lines += [
         "",
-        f"MuJoCo peer ({p['workers']} processes, {p['evals']} evals in {p['wall_s']:.2f} s): "
+        f"MuJoCo peer ({p['workers']} processes, best of {p['rounds']} rounds of {p['evals']} evals, {p['wall_s']:.2f} s): "
         f"{res['peer_evals_per_s']:.1f} evals/s   "
         f"[finite {p['finite_frac']:.0%}, fell {p['fell_frac']:.0%}, heel strikes/leg {p['heel_strikes_mean'][0]:.1f}/{p['heel_strikes_mean'][1]:.1f}]",
         f"best JAX: {res['best_jax_evals_per_s']:.1f} evals/s ({res['best_jax']})   ratio vs peer: {res['ratio_vs_peer']:.1f}x",
@@ -224,8 +226,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description="JAX rollout throughput vs a C MuJoCo + NumPy peer")
     ap.add_argument("--json", action="store_true", help="print one JSON object on stdout (the table goes to stderr)")
     ap.add_argument("--batches", type=parse_batches, default=list(DEFAULT_BATCHES))
-    ap.add_argument("--repeats", type=int, default=3, help="steady-state executions per batch size (best is kept)")
-    ap.add_argument("--peer-evals", type=int, default=0, help=f"peer evaluations (default: ~{PEER_TARGET_S:g} s worth, >= {PEER_MIN_EVALS})")
+    ap.add_argument("--repeats", type=int, default=5, help="steady-state executions per batch size (best is kept)")
+    ap.add_argument("--peer-evals", type=int, default=0, help=f"peer evaluations per round (default: ~{PEER_TARGET_S:g} s worth, >= {PEER_MIN_EVALS})")
+    ap.add_argument("--peer-rounds", type=int, default=PEER_ROUNDS, help="timed peer rounds (best is kept)")
     ap.add_argument("--workers", type=int, default=None, help="peer processes (default os.cpu_count())")
     ap.add_argument("--cache", action="store_true", help="allow the persistent JAX compilation cache")
     ap.add_argument("--devices", type=int, default=1, help=argparse.SUPPRESS)  # internal: the 2-device child
@@ -243,7 +246,7 @@ def main(argv=None):
 
     one = jax_bench(a.batches, a.repeats, 1)
     two = jax_bench_2dev(a.batches, a.repeats, a.cache)
-    peer = peer_bench(a.peer_evals, a.workers)
+    peer = peer_bench(a.peer_evals, a.workers, a.peer_rounds)
 
     best_k1 = max(one["evals_per_s"], key=one["evals_per_s"].get)
     best = (one["evals_per_s"][best_k1], f"batch {best_k1}, 1 device")

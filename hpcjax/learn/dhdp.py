@@ -114,19 +114,22 @@ def stage_cost(cfg: DHDPConfig, x, u, v, lam_intact, use_human: bool = True):
 
 
 def td_error(critic, robot, human, cfg: DHDPConfig, x, v, u, U, x_next, z_next,
-             terminal=False, use_human: bool = True):
-    """eps = U + gamma Q(x', pi_v(z'), pi_u(x')) - Q(x, v, u) for one phase; the target is a
-    constant for differentiation (semi-gradient TD), so only Q(x, v, u) is fitted."""
+             terminal=False, use_human: bool = True, target_critic=None):
+    """eps = U + gamma Q(x', pi_v(z'), pi_u(x')) - Q(x, v, u) for one phase. The target is a
+    constant for differentiation (semi-gradient TD); it is read from target_critic when
+    given (update passes the weights on entry), else from critic."""
+    tc = critic if target_critic is None else target_critic
     v_next = nets.actor_apply(human, z_next)[0] * use_human
-    q_next = nets.critic_apply(critic, x_next, v_next, nets.actor_apply(robot, x_next))
+    q_next = nets.critic_apply(tc, x_next, v_next, nets.actor_apply(robot, x_next))
     target = lax.stop_gradient(U + cfg.gamma * (1.0 - terminal) * q_next)
     return target - nets.critic_apply(critic, x, v * use_human, u)
 
 
 def critic_loss(critic, robot, human, cfg, x, v, u, U, x_next, z_next, terminal=False,
-                use_human: bool = True):
+                use_human: bool = True, target_critic=None):
     """0.5 eps^2 (see td_error)."""
-    return 0.5 * td_error(critic, robot, human, cfg, x, v, u, U, x_next, z_next, terminal, use_human) ** 2
+    eps = td_error(critic, robot, human, cfg, x, v, u, U, x_next, z_next, terminal, use_human, target_critic)
+    return 0.5 * eps**2
 
 
 def actor_loss(robot, human, critic, x, z, use_human: bool = True):
@@ -164,8 +167,10 @@ def _descend(loss_fn, params: tuple, lrs: tuple, tol, max_epochs: int, frozen):
 def _update_phase(use_human, max_epochs, cfg, critic, robot, human, x, z, u, v, U, x_next, z_next,
                   skip, terminal):
     """Critic then actors for one phase; a skipped phase keeps its weights."""
+    # the target is fixed at the weights on entry: each update is one step of value iteration
+    frozen = critic
     (critic,), k_c, e_c = _descend(
-        lambda c: critic_loss(c, robot, human, cfg, x, v, u, U, x_next, z_next, terminal, use_human),
+        lambda c: critic_loss(c, robot, human, cfg, x, v, u, U, x_next, z_next, terminal, use_human, frozen),
         (critic,), (cfg.lr_critic,), cfg.critic_tol, max_epochs, skip)
     (robot, human), k_a, e_a = _descend(
         lambda r, h: actor_loss(r, h, critic, x, z, use_human),

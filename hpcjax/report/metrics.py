@@ -1,0 +1,102 @@
+"""Metrics of trials, each defined once here, computed from the per-step records.
+
+Per trial, over its final window (the last `window` learning steps it was active: up to
+convergence, or the end of training):
+- stage_cost: mean over phases of U / 25, the paper's eq. 7 on normalised errors without the
+  authors' overall factor 25;
+- peak_error: mean over phases of (dP / failure bound)^2;
+- symmetry: (|SI_stance| + |SI_step|) / 2 with SI = (L - R)/(L + R);
+- convergence_steps: learning steps until every phase was in the success band >= 7 of 10
+  (NaN for trials that never converged);
+- success: 1 if the trial converged, else 0; success_rate is its mean;
+- safety_resets: learning steps with any safety reset.
+Aggregates: mean, std (ddof 1), n and a 95 % t confidence interval of the mean.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+FAIL_PEAK_DEG = np.array([14.0, 10.0, 12.0, 8.0])
+COST_SCALE = 25.0
+CRITERIA = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "success_rate")
+
+
+def _nanmean(a, axis):
+    """nanmean without the all-NaN warning (those entries stay NaN)."""
+    a = np.asarray(a, dtype=np.float64)
+    n = np.sum(np.isfinite(a), axis=axis)
+    s = np.nansum(a, axis=axis)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, s / np.maximum(n, 1), np.nan)
+
+
+def step_curves(rec: dict, prefix: str = "train") -> dict:
+    """(B, steps) per-step stage cost, peak error and symmetry (NaN where not defined)."""
+    g = lambda k: np.asarray(rec[f"{prefix}_{k}"], dtype=np.float64)
+    valid = rec[f"{prefix}_valid"].astype(bool)
+    stage = _nanmean(g("stage_cost"), -1) / COST_SCALE
+    peak = np.mean((g("peak_err_deg") / FAIL_PEAK_DEG) ** 2, axis=-1)
+    sym = 0.5 * (np.abs(g("stance_si")) + np.abs(g("step_si")))
+    nan = lambda a: np.where(valid, a, np.nan)
+    return {"stage_cost": nan(stage), "peak_error": nan(peak), "symmetry": nan(sym)}
+
+
+def converged_at(rec: dict, prefix: str = "train") -> np.ndarray:
+    """(B,) index of the step at which each trial converged, -1 if never (from `active`)."""
+    active = rec[f"{prefix}_active"].astype(bool)
+    n_active = active.sum(axis=1)
+    return np.where(n_active < active.shape[1], n_active - 1, -1)
+
+
+def per_trial(rec: dict, prefix: str = "train", window: int = 10) -> dict:
+    curves = step_curves(rec, prefix)
+    active = rec[f"{prefix}_active"].astype(bool)
+    last = active.sum(axis=1)  # steps the trial was active
+    steps = np.arange(active.shape[1])
+    win = (steps[None, :] < last[:, None]) & (steps[None, :] >= (last - window)[:, None])
+    out = {}
+    for k, c in curves.items():
+        out[k] = _nanmean(np.where(win, c, np.nan), -1)
+    conv = converged_at(rec, prefix)
+    out["convergence_steps"] = np.where(conv >= 0, conv + 1, np.nan).astype(np.float64)
+    out["success"] = (conv >= 0).astype(np.float64)
+    out["safety_resets"] = rec[f"{prefix}_reset"].any(axis=-1).sum(axis=1).astype(np.float64)
+    return out
+
+
+def describe(values) -> dict:
+    """mean, std, n, 95 % CI of the mean (t distribution) over the finite values."""
+    from scipy import stats
+
+    a = np.asarray(values, dtype=np.float64)
+    a = a[np.isfinite(a)]
+    n = int(a.size)
+    if n == 0:
+        return {"mean": None, "std": None, "n": 0, "ci95": [None, None]}
+    mean = float(a.mean())
+    std = float(a.std(ddof=1)) if n > 1 else 0.0
+    half = float(stats.t.ppf(0.975, n - 1) * std / np.sqrt(n)) if n > 1 else 0.0
+    return {"mean": mean, "std": std, "n": n, "ci95": [mean - half, mean + half]}
+
+
+def summary(rec: dict, prefix: str = "train", window: int = 10) -> dict:
+    t = per_trial(rec, prefix, window)
+    out = {k: describe(v) for k, v in t.items() if k != "success"}
+    out["success_rate"] = describe(t["success"])
+    out["trials"] = int(len(t["success"]))
+    out["seeds"] = int(len(np.unique(rec["seeds"])))
+    out["initial_impedances"] = int(len(np.unique(rec["rows"])))
+    return out
+
+
+def band(curve: np.ndarray, seeds: np.ndarray):
+    """Mean over seeds (of the per-seed mean over impedances) and its 95 % t band, per step."""
+    from scipy import stats
+
+    per_seed = np.stack([_nanmean(curve[seeds == s], 0) for s in np.unique(seeds)])
+    n = np.sum(np.isfinite(per_seed), axis=0)
+    mean = _nanmean(per_seed, 0)
+    dev = np.where(np.isfinite(per_seed), per_seed - mean, 0.0)
+    std = np.sqrt(np.sum(dev**2, axis=0) / np.maximum(n - 1, 1))
+    half = np.where(n > 1, stats.t.ppf(0.975, np.maximum(n - 1, 1)) * std / np.sqrt(np.maximum(n, 1)), 0.0)
+    return mean, mean - half, mean + half

@@ -1,0 +1,402 @@
+"""Atomic, verified, resumable checkpoints on top of orbax-checkpoint.
+
+Layout (one directory per run, e.g. ``runs/NAME/checkpoints``)::
+
+    checkpoints/
+      120/                    a finalised step (orbax step directory)
+        _CHECKPOINT_METADATA
+        state/                the state pytree (orbax StandardSave, OCDBT/zarr)
+        meta/metadata         JSON: fingerprint, per-leaf path/shape/dtype/sha256, digest
+      130.orbax-checkpoint-tmp-<ts>/   a save in progress or killed mid-way: never restored
+      corrupt/130-<ns>/       corrupt steps moved aside after a fallback restore (never deleted)
+
+Atomicity comes from orbax: every save is written into ``<step>.orbax-checkpoint-tmp-<ts>``
+and only when all items (state and meta) are complete is that directory renamed to ``<step>``
+(one ``rename(2)``, atomic on a local/POSIX file system). Orbax only ever lists directories
+without the tmp suffix as steps, so a process killed at any moment during a save (SIGKILL
+included) leaves either the previous set of steps or the previous set plus the new complete one.
+Old steps beyond ``keep`` are deleted only after the new step has been renamed into place.
+
+On top of that every checkpoint carries a SHA-256 of each leaf's bytes, so restore detects
+damage that orbax/tensorstore do not (a flipped byte in an array data file restores
+silently with wrong values), and falls back to the previous good step.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+__all__ = ["CheckpointError", "CorruptCheckpointWarning", "Checkpointer"]
+
+_FORMAT = "hpcjax.checkpoint/1"
+_STATE = "state"
+_META = "meta"
+_QUARANTINE = "corrupt"
+_TMP_SUFFIX = ocp.path.step.TMP_DIR_SUFFIX  # ".orbax-checkpoint-tmp"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint cannot be saved or restored; the message names the problem and the path."""
+
+
+class CorruptCheckpointWarning(RuntimeWarning):
+    """A checkpoint step was unreadable or failed verification and was skipped."""
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _canonical(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=True)
+
+
+def _digest(meta: dict) -> str:
+    body = {k: v for k, v in meta.items() if k != "digest"}
+    return hashlib.sha256(_canonical(body).encode()).hexdigest()
+
+
+def _key_name(k) -> str:
+    if isinstance(k, jax.tree_util.DictKey):
+        return str(k.key)
+    if isinstance(k, jax.tree_util.GetAttrKey):
+        return k.name
+    if isinstance(k, jax.tree_util.SequenceKey):
+        return str(k.idx)
+    if isinstance(k, jax.tree_util.FlattenedIndexKey):
+        return str(k.key)
+    return str(k)
+
+
+def _path(path) -> str:
+    """'a/b/0' for dict key a, attribute b, index 0 (dicts and dataclasses name alike)."""
+    return "/".join(_key_name(k) for k in path) or "<root>"
+
+
+def _is_prng_key(x) -> bool:
+    dt = getattr(x, "dtype", None)
+    return dt is not None and jax.dtypes.issubdtype(dt, jax.dtypes.prng_key)
+
+
+def _leaf_spec(x) -> tuple[list[int], str]:
+    shape = [int(d) for d in np.shape(x)]
+    dt = getattr(x, "dtype", None)
+    dtype = str(dt) if dt is not None else str(np.asarray(x).dtype)
+    return shape, dtype
+
+
+def _host_all(leaves: list) -> list[np.ndarray]:
+    """One device->host transfer for all leaves (typed PRNG keys as their uint32 key data)."""
+    raw = [jax.random.key_data(x) if _is_prng_key(x) else x for x in leaves]
+    return [np.ascontiguousarray(np.asarray(a)) for a in jax.device_get(raw)]
+
+
+def _sha256(a: np.ndarray) -> str:
+    h = hashlib.sha256()
+    h.update(f"{a.dtype.str}{a.shape}".encode())
+    h.update(memoryview(a.reshape(-1).view(np.uint8)) if a.size else b"")
+    return h.hexdigest()
+
+
+def _abstract(x):
+    """Restore target for one template leaf: keeps jax arrays jax (same sharding), numpy numpy."""
+    if isinstance(x, jax.ShapeDtypeStruct):
+        if getattr(x, "sharding", None) is None:
+            return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=jax.sharding.SingleDeviceSharding(jax.devices()[0]))
+        return x
+    if isinstance(x, jax.Array):
+        return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding)
+    a = np.asarray(x)
+    return jax.ShapeDtypeStruct(a.shape, a.dtype)
+
+
+def _flatten_dict(d: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(d, dict) and d:
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(_flatten_dict(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    return {prefix or "<root>": d}
+
+
+def _short(v: Any, n: int = 80) -> str:
+    s = json.dumps(v, sort_keys=True, default=str)
+    return s if len(s) <= n else s[: n - 3] + "..."
+
+
+def _fingerprint_diff(saved: dict, current: dict) -> list[str]:
+    """Human-readable differences, one per differing (dotted) key."""
+    a, b = _flatten_dict(saved), _flatten_dict(current)
+    out = []
+    for k in sorted(set(a) | set(b)):
+        if k not in b:
+            out.append(f"{k}: only in checkpoint ({_short(a[k])})")
+        elif k not in a:
+            out.append(f"{k}: only in current run ({_short(b[k])})")
+        elif _canonical(a[k]) != _canonical(b[k]):
+            out.append(f"{k}: checkpoint={_short(a[k])} current={_short(b[k])}")
+    return out
+
+
+def _diff_keys(diffs: list[str]) -> list[str]:
+    return [d.split(":", 1)[0] for d in diffs]
+
+
+# ----------------------------------------------------------------------------- checkpointer
+
+
+class Checkpointer:
+    """Keeps the last ``keep`` checkpoints of one run in ``directory``.
+
+    ``fingerprint`` (JSON-serialisable dict: config, algorithm, batch shape, ...) is stored with
+    each checkpoint; ``restore`` refuses (``CheckpointError``) to resume from checkpoints whose
+    fingerprint differs and ``save`` refuses to write next to them, so they are never deleted.
+    One writer per directory; any number of readers.
+    """
+
+    def __init__(self, directory, *, fingerprint: dict, keep: int = 3):
+        if not isinstance(fingerprint, dict):
+            raise CheckpointError(f"fingerprint must be a dict, got {type(fingerprint).__name__} (directory {directory})")
+        try:
+            self.fingerprint = json.loads(_canonical(fingerprint))
+        except (TypeError, ValueError) as e:
+            raise CheckpointError(f"fingerprint for {directory} is not JSON-serialisable: {e}") from None
+        if isinstance(keep, bool) or not isinstance(keep, int) or keep < 1:
+            raise CheckpointError(f"keep must be a positive int, got {keep!r} (directory {directory})")
+        self.directory = Path(directory).expanduser().absolute()
+        self.keep = keep
+        self._checked_for_writing = False
+        self._closed = False
+        self._mgr = ocp.CheckpointManager(
+            self.directory,
+            item_names=(_STATE, _META),
+            options=ocp.CheckpointManagerOptions(
+                max_to_keep=keep,
+                enable_async_checkpointing=False,
+                create=True,
+                # Not at construction: a reader opening the directory while the writer is
+                # mid-save would delete the writer's in-flight tmp directory. Done in save().
+                cleanup_tmp_directories=False,
+            ),
+        )
+
+    # -- paths / meta -------------------------------------------------------------------
+
+    def _step_dir(self, step: int) -> Path:
+        return self.directory / str(step)
+
+    def _read_meta(self, step: int) -> dict:
+        """The step's meta item, verified; raises on any problem (caller treats as corrupt)."""
+        meta = self._mgr.restore(step, args=ocp.args.Composite(**{_META: ocp.args.JsonRestore()}))[_META]
+        if not isinstance(meta, dict):
+            raise ValueError(f"meta item missing or not a JSON object ({type(meta).__name__})")
+        if meta.get("format") != _FORMAT:
+            raise ValueError(f"unknown format {meta.get('format')!r}")
+        if meta.get("digest") != _digest(meta):
+            raise ValueError("meta digest mismatch (meta file damaged)")
+        if meta.get("step") != step:
+            raise ValueError(f"meta says step {meta.get('step')!r}, directory says {step}")
+        return meta
+
+    def _scan(self) -> tuple[list[int], dict[int, dict], dict[int, str]]:
+        """(steps ascending, {step: meta}, {step: why-unreadable})."""
+        self._mgr.reload()
+        steps = sorted(self._mgr.all_steps())
+        metas: dict[int, dict] = {}
+        bad: dict[int, str] = {}
+        for s in steps:
+            try:
+                metas[s] = self._read_meta(s)
+            except Exception as e:  # noqa: BLE001 - any failure to read means corrupt
+                bad[s] = f"{type(e).__name__}: {str(e)[:300]}"
+        return steps, metas, bad
+
+    def _foreign_error(self, metas: dict[int, dict], what: str) -> CheckpointError | None:
+        foreign = {s: _fingerprint_diff(m["fingerprint"], self.fingerprint) for s, m in metas.items()
+                   if _canonical(m["fingerprint"]) != _canonical(self.fingerprint)}
+        if not foreign:
+            return None
+        keys = sorted({k for d in foreign.values() for k in _diff_keys(d)})
+        newest = max(foreign)
+        lines = "".join(f"\n  {d}" for d in foreign[newest])
+        return CheckpointError(
+            f"{what}: checkpoint(s) at step(s) {sorted(foreign)} in {self.directory} were made with a different "
+            f"fingerprint; differing keys: {', '.join(keys)}. Differences at step {newest}:{lines}\n"
+            f"Use another checkpoint directory for this run, or move those checkpoints away; "
+            f"nothing was deleted."
+        )
+
+    # -- public API ---------------------------------------------------------------------
+
+    def latest_step(self) -> int | None:
+        """Newest finalised step on disk (not verified), or None."""
+        self._mgr.reload()
+        return self._mgr.latest_step()
+
+    def save(self, step: int, state) -> None:
+        """Atomically write ``state`` (any pytree of jax/numpy arrays) as checkpoint ``step``."""
+        if self._closed:
+            raise CheckpointError(f"Checkpointer for {self.directory} is closed")
+        if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 0:
+            raise CheckpointError(f"step must be a non-negative int, got {step!r} (directory {self.directory})")
+        step = int(step)
+        if not self._checked_for_writing:
+            self._prepare_for_writing()
+        self._mgr.reload()
+        latest = self._mgr.latest_step()
+        if latest is not None and step <= latest:
+            raise CheckpointError(
+                f"cannot save step {step} in {self.directory}: step {latest} already exists (steps must increase)"
+            )
+        leaves, _ = jax.tree_util.tree_flatten_with_path(state)
+        if not leaves:
+            raise CheckpointError(f"state for step {step} has no array leaves (directory {self.directory})")
+        specs = []
+        for (p, x), host in zip(leaves, _host_all([x for _, x in leaves])):
+            shape, dtype = _leaf_spec(x)
+            specs.append({"path": _path(p), "shape": shape, "dtype": dtype, "sha256": _sha256(host)})
+        meta = {"format": _FORMAT, "step": step, "fingerprint": self.fingerprint, "leaves": specs,
+                "saved_at": time.time()}
+        meta["digest"] = _digest(meta)
+        try:
+            ok = self._mgr.save(
+                step,
+                args=ocp.args.Composite(**{_STATE: ocp.args.StandardSave(state), _META: ocp.args.JsonSave(meta)}),
+                force=True,  # our own check above; orbax would otherwise silently skip (return False)
+            )
+        except ocp.checkpoint_manager.StepAlreadyExistsError as e:
+            raise CheckpointError(f"cannot save step {step} in {self.directory}: {e}") from e
+        if not ok:
+            raise CheckpointError(f"orbax declined to save step {step} in {self.directory}")
+        self._mgr.wait_until_finished()
+
+    def _prepare_for_writing(self) -> None:
+        """First save: refuse foreign checkpoints (keep=... would delete them); drop dead tmp dirs."""
+        _, metas, _ = self._scan()
+        err = self._foreign_error(metas, "refusing to save")
+        if err is not None:
+            raise err
+        if self.directory.is_dir():
+            for p in self.directory.iterdir():
+                if _TMP_SUFFIX in p.name and p.is_dir() and not p.is_symlink():
+                    # left by a save that was killed; never a restorable checkpoint
+                    shutil.rmtree(p, ignore_errors=True)
+        self._checked_for_writing = True
+
+    def restore(self, template) -> tuple[int, object] | None:
+        """(step, state) from the newest good checkpoint, restored into ``template``'s pytree type.
+
+        None if there are no checkpoints. Corrupt steps are skipped with a
+        ``CorruptCheckpointWarning`` (and, when an older good step is used, moved to
+        ``directory/corrupt/`` so that training can continue saving). Raises
+        ``CheckpointError`` on a fingerprint or structure mismatch, or if every step is corrupt.
+        """
+        if self._closed:
+            raise CheckpointError(f"Checkpointer for {self.directory} is closed")
+        steps, metas, bad = self._scan()
+        if not steps:
+            return None
+        err = self._foreign_error(metas, "cannot resume")
+        if err is not None:
+            raise err
+
+        t_leaves, _ = jax.tree_util.tree_flatten_with_path(template)
+        t_spec = [(_path(p), *_leaf_spec(x)) for p, x in t_leaves]
+        abstract = jax.tree.map(_abstract, template)
+
+        skipped: list[int] = []
+        for s in reversed(steps):
+            if s in bad:
+                self._warn_corrupt(s, bad[s])
+                skipped.append(s)
+                continue
+            meta = metas[s]
+            saved_spec = [(d["path"], d["shape"], d["dtype"]) for d in meta["leaves"]]
+            if saved_spec != [(p, list(sh), dt) for p, sh, dt in t_spec]:
+                raise CheckpointError(self._structure_message(s, saved_spec, t_spec))
+            try:
+                restored = self._mgr.restore(
+                    s, args=ocp.args.Composite(**{_STATE: ocp.args.StandardRestore(abstract)})
+                )[_STATE]
+                r_leaves = jax.tree_util.tree_leaves(restored)
+                if len(r_leaves) != len(meta["leaves"]):
+                    raise ValueError(f"restored {len(r_leaves)} leaves, expected {len(meta['leaves'])}")
+                for x, d in zip(_host_all(r_leaves), meta["leaves"]):
+                    if _sha256(x) != d["sha256"]:
+                        raise ValueError(f"checksum mismatch for leaf {d['path']!r} (array data damaged)")
+            except Exception as e:  # noqa: BLE001 - unreadable/garbage data means corrupt
+                why = f"{type(e).__name__}: {str(e)[:300]}"
+                bad[s] = why
+                self._warn_corrupt(s, why)
+                skipped.append(s)
+                continue
+            if skipped:
+                self._quarantine(skipped)
+            return s, restored
+
+        details = "; ".join(f"step {s}: {bad[s]}" for s in reversed(steps))
+        raise CheckpointError(f"all {len(steps)} checkpoint(s) in {self.directory} are corrupt: {details}")
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._mgr.close()
+
+    def __enter__(self) -> "Checkpointer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- internals ------------------------------------------------------------------------
+
+    def _warn_corrupt(self, step: int, why: str) -> None:
+        warnings.warn(
+            f"checkpoint step {step} at {self._step_dir(step)} is corrupt and was skipped: {why}",
+            CorruptCheckpointWarning,
+            stacklevel=3,
+        )
+
+    def _quarantine(self, steps: list[int]) -> None:
+        """Move corrupt steps newer than the restored one out of the way (never deleted)."""
+        qdir = self.directory / _QUARANTINE
+        for s in steps:
+            src = self._step_dir(s)
+            if not src.exists():
+                continue
+            qdir.mkdir(exist_ok=True)
+            dst = qdir / f"{s}-{time.time_ns()}"
+            try:
+                src.rename(dst)
+            except OSError as e:
+                warnings.warn(f"could not move corrupt checkpoint {src} to {dst}: {e}", CorruptCheckpointWarning,
+                              stacklevel=3)
+                continue
+            warnings.warn(f"moved corrupt checkpoint {src} to {dst}", CorruptCheckpointWarning, stacklevel=3)
+        self._mgr.reload()
+
+    def _structure_message(self, step: int, saved, current) -> str:
+        saved_d = {p: (tuple(sh), dt) for p, sh, dt in saved}
+        cur_d = {p: (tuple(sh), dt) for p, sh, dt in current}
+        diffs = []
+        for p in sorted(set(saved_d) | set(cur_d)):
+            if p not in cur_d:
+                diffs.append(f"{p}: only in checkpoint {saved_d[p]}")
+            elif p not in saved_d:
+                diffs.append(f"{p}: only in template {cur_d[p]}")
+            elif saved_d[p] != cur_d[p]:
+                diffs.append(f"{p}: checkpoint shape/dtype {saved_d[p]} vs template {cur_d[p]}")
+        if not diffs:
+            diffs.append("same leaves in a different order")
+        shown = "; ".join(diffs[:20]) + (f"; ... ({len(diffs) - 20} more)" if len(diffs) > 20 else "")
+        return (f"checkpoint step {step} at {self._step_dir(step)} does not match the template's structure, "
+                f"shapes or dtypes: {shown}")
+

@@ -1,0 +1,128 @@
+"""End to end on the walker: train, checkpoint, a real SIGKILL mid-run, resume, and the same
+records as an uninterrupted run; then the report."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import reference as ref
+
+IMPEDANCES = str(ref.ROOT / "initial_impedances_pm10.csv")
+ARGS = ["--algo", "cmarl", "--seeds", "2", "--impedances", IMPEDANCES, "--rows", "0:2", "--steps", "60",
+        "--chunk", "3", "--eval-steps", "4", "--quiet"]
+
+
+def _cmd(out, *extra):
+    return [sys.executable, "-m", "hpcjax.cli", "train", *ARGS, "--out", str(out), *extra]
+
+
+def _records(out):
+    with np.load(Path(out) / "records.npz") as z:
+        return {k: z[k] for k in z.files}
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "full"
+    subprocess.run(_cmd(out), check=True, capture_output=True, text=True)
+    return out
+
+
+def test_kill_and_resume_matches_uninterrupted(uninterrupted, tmp_path):
+    out = tmp_path / "killed"
+    p = subprocess.Popen(_cmd(out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpts = out / "checkpoints"
+    deadline = time.time() + 300
+    while time.time() < deadline and p.poll() is None:
+        if ckpts.is_dir() and any(c.name.isdigit() for c in ckpts.iterdir()):
+            break
+        time.sleep(0.02)
+    assert p.poll() is None, "training ended before it could be killed"
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    assert not (out / "summary.json").exists()
+    r = subprocess.run(_cmd(out, "--resume"), capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    a, b = _records(uninterrupted), _records(out)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), k
+    summ = json.loads((out / "summary.json").read_text())
+    assert summ["cmarl"]["timing"]["resumed_from_step"] > 0
+
+
+def test_records_and_summary_contents(uninterrupted):
+    rec = _records(uninterrupted)
+    assert rec["train_impedance"].shape == (4, 60, 12)
+    assert rec["eval_impedance"].shape == (4, 4, 12)
+    assert rec["train_status"].min() >= -1 and rec["train_status"].max() <= 1
+    assert np.isfinite(rec["train_impedance"]).all()
+    summ = json.loads((uninterrupted / "summary.json").read_text())["cmarl"]
+    for part in ("train", "eval"):
+        s = summ[part]
+        assert s["trials"] == 4 and s["seeds"] == 2
+        for k in ("stage_cost", "peak_error", "symmetry"):
+            assert np.isfinite(s[k]["mean"]) and s[k]["ci95"][0] <= s[k]["mean"] <= s[k]["ci95"][1]
+        assert 0.0 <= s["success_rate"]["mean"] <= 1.0
+    cfg = json.loads((uninterrupted / "config.json").read_text())
+    assert cfg["algo"] == "cmarl" and cfg["steps"] == 60
+
+
+def test_finished_run_is_never_overwritten(uninterrupted):
+    before = (uninterrupted / "records.npz").read_bytes()
+    r = subprocess.run(_cmd(uninterrupted), capture_output=True, text=True)
+    assert r.returncode == 2 and "finished run" in r.stderr
+    r = subprocess.run(_cmd(uninterrupted, "--resume"), capture_output=True, text=True)
+    assert r.returncode == 0 and "already finished" in r.stdout
+    assert (uninterrupted / "records.npz").read_bytes() == before
+
+
+def test_resume_with_other_settings_is_refused(tmp_path, uninterrupted):
+    out = tmp_path / "other"
+    (out / "checkpoints").mkdir(parents=True)
+    cfg = json.loads((uninterrupted / "config.json").read_text())
+    (out / "config.json").write_text(json.dumps(cfg))
+    cmd = _cmd(out, "--resume")
+    cmd[cmd.index("60")] = "30"
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 2 and "different settings" in r.stderr and "steps" in r.stderr
+
+
+def test_report_writes_table_and_curves(uninterrupted, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "hpcjax.cli", "report", str(uninterrupted), "--out", str(tmp_path)],
+                       capture_output=True, text=True, check=True)
+    assert "| full | cmarl | level | 4 (2) |" in r.stdout
+    for name in ("learning_curves.png", "evaluation_curves.png"):
+        assert (tmp_path / name).stat().st_size > 20_000
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (("--algo", "ppo"), "unknown algorithm 'ppo'"),
+        (("--rows", "5:40"), "out of range"),
+        (("--task", "moon"), "unknown task"),
+    ],
+)
+def test_train_rejects_bad_input(tmp_path, change, message):
+    cmd = _cmd(tmp_path / "bad")
+    if change[0] in cmd:
+        cmd[cmd.index(change[0]) + 1] = change[1]
+    else:
+        cmd += list(change)
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 2 and message in r.stderr
+    assert not (tmp_path / "bad" / "checkpoints").exists()
+
+
+def test_malformed_config_is_refused(tmp_path):
+    bad = tmp_path / "c.json"
+    bad.write_text('{"learn": {"lr_critic": 0.1, "lr_cirtic": 2}}')
+    r = subprocess.run(_cmd(tmp_path / "x", "--config", str(bad)), capture_output=True, text=True)
+    assert r.returncode == 2 and "lr_cirtic" in r.stderr
