@@ -130,6 +130,12 @@ def _corrupt(step_dir: Path, how: str) -> None:
         raise AssertionError(how)
 
 
+# When orbax fails to read one array it abandons the other in-flight reads; their coroutines
+# later raise "Event loop is closed"/GeneratorExit as unraisable exceptions. Harmless noise.
+ORBAX_READ_NOISE = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+
+
+@ORBAX_READ_NOISE
 @pytest.mark.parametrize("how", ["garbage", "truncate", "delete_data", "flip_byte", "delete_meta", "garbage_metadata"])
 def test_corrupt_newest_falls_back(tmp_path, how):
     d = tmp_path / "ckpt"
@@ -158,6 +164,7 @@ def test_corrupt_newest_falls_back(tmp_path, how):
     ck.close()
 
 
+@ORBAX_READ_NOISE
 def test_all_corrupt_raises(tmp_path):
     d = tmp_path / "ckpt"
     with Checkpointer(d, fingerprint=FP) as ck:
@@ -263,32 +270,31 @@ def test_sigkill_during_save(tmp_path):
     script.write_text(CHILD)
     d = tmp_path / "ckpt"
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "HPCJAX_NO_CACHE": "1"}
-    rnd = random.Random(1234)
+    seed = int(os.environ.get("CKPT_KILL_SEED", time.time_ns() % 2**32))  # printed on failure
+    rnd = random.Random(seed)
     template = jax.eval_shape(lambda: _child_make(0))
     killed_mid_save = 0
     for attempt in range(3):
-        proc = subprocess.Popen([sys.executable, str(script), str(d)], stdout=subprocess.PIPE,
-                                stderr=subprocess.DEVNULL, text=True, env=env)
-        try:
-            begun = saved = None
-            t_first = None
-            # wait for the first save of this child to complete
-            for line in proc.stdout:
-                kind, s = line.split()
-                if kind == "begin":
-                    begun, t_begin = int(s), time.perf_counter()
-                else:
-                    saved, t_first = int(s), time.perf_counter() - t_begin
-                    break
-            assert saved is not None, "child died before its first save"
-            # kill at a random moment within the next couple of saves
-            time.sleep(rnd.uniform(0.0, 2.5 * t_first))
-            # drain what it printed so far without blocking: kill first, then read the rest
-            os.kill(proc.pid, signal.SIGKILL)
-            rest = proc.stdout.read()
-        finally:
-            proc.kill()
-            proc.wait()
+        with subprocess.Popen([sys.executable, str(script), str(d)], stdout=subprocess.PIPE,
+                              stderr=subprocess.DEVNULL, text=True, env=env) as proc:
+            try:
+                begun = saved = t_begin = None
+                # wait for the first save of this child to complete
+                for line in proc.stdout:
+                    kind, s = line.split()
+                    if kind == "begin":
+                        begun, t_begin = int(s), time.perf_counter()
+                    else:
+                        saved = int(s)
+                        break
+                assert saved is not None, "child died before its first save"
+                t_first = time.perf_counter() - t_begin
+                # SIGKILL at a random moment within the next few saves, then read what it printed
+                time.sleep(rnd.uniform(0.0, 2.5 * t_first))
+                os.kill(proc.pid, signal.SIGKILL)
+                rest = proc.stdout.read()
+            finally:
+                proc.kill()
         assert proc.returncode == -signal.SIGKILL
         for line in rest.split("\n"):
             if line:
@@ -301,11 +307,11 @@ def test_sigkill_during_save(tmp_path):
             killed_mid_save += 1
         with Checkpointer(d, fingerprint={"run": "sigkill"}, keep=2) as ck:
             got = ck.restore(template)
-        assert got is not None
+        assert got is not None, f"seed={seed}"
         step, state = got
         # everything reported saved survived; an in-flight save is either absent or complete
-        assert saved <= step <= begun, (saved, step, begun)
+        assert saved <= step <= begun, (saved, step, begun, f"seed={seed}")
         assert_bit_equal(state, _child_make(step))
         # leftover tmp dirs (if any) are never listed as steps
         assert all(p.name.isdigit() or ".orbax-checkpoint-tmp" in p.name for p in d.iterdir()), list(d.iterdir())
-    print(f"killed mid-save in {killed_mid_save}/3 attempts")
+    print(f"seed={seed}: killed mid-save in {killed_mid_save}/3 attempts")
