@@ -93,3 +93,16 @@ def parse_impedance(spec: str, row: int | None = None) -> np.ndarray:
     except ValueError:
         raise ValueError(f"impedance {spec!r}: expected 'target', a CSV file or 12 comma-separated numbers") from None
     return fsic.validate_impedance(vals)
+
+
+def save_figure(fig, path, dpi: int = 120) -> None:
+    """Render a matplotlib figure to PNG, close it, and write it atomically."""
+    import io as _io
+
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    buf = _io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())

@@ -4,8 +4,9 @@ Each gait phase has its own critic Q(x, v, u), robot actor u = pi_u(x) and human
 v = pi_v(z). One learning step (`update`), for each phase at once (vmap over phases):
 
 1. critic: gradient steps on 0.5 eps^2, eps = U + gamma Q(x', pi_v(z'), pi_u(x')) - Q(x, v, u),
-   the target held constant (stop_gradient) and recomputed with the current weights at
-   each epoch;
+   the target a constant (stop_gradient) read from the critic as it was on entry, so one
+   update is one step of fitted value iteration (re-reading it at every epoch chases the
+   target: on the LQ test some learners diverged by 1e3-1e4x);
 2. actors: gradient steps on 0.5 Q(x, pi_v(z), pi_u(x))^2 through the new critic (whose
    weights stay fixed), robot and human together, each with its own learning rate.
 
@@ -76,11 +77,16 @@ def init(key, cfg: DHDPConfig = DHDPConfig()) -> DHDPState:
     return DHDPState(**nets.init_networks(key, N_PHASES, cfg.n_hidden))
 
 
+def _human_action(human, z, use_human: bool):
+    """pi_v(z) for one phase, or 0 for the learner without the human (use_human is static)."""
+    return nets.actor_apply(human, z)[0] if use_human else jnp.zeros(())
+
+
 def act(state: DHDPState, x, z, use_human: bool = True):
     """Greedy actions in [-1, 1]: x (4, 4), z (2,) -> u (4, 3), v (4,) (zeros without human)."""
     u = jax.vmap(nets.actor_apply)(state.robot, x)
-    v = jax.vmap(nets.actor_apply, in_axes=(0, None))(state.human, z)[:, 0]
-    return u, v * use_human
+    v = jax.vmap(_human_action, in_axes=(0, None, None))(state.human, z, use_human)
+    return u, v
 
 
 def scale_actions(cfg: DHDPConfig, u, v):
@@ -105,9 +111,11 @@ def human_target(cfg: DHDPConfig, lam_intact):
 def stage_cost(cfg: DHDPConfig, x, u, v, lam_intact, use_human: bool = True):
     """Paper eq. 7 per phase: x (..., 4), u (..., 3), v (...) in network units -> U (...).
     Without the human, v and the h-term are dropped (R_v = mu = 0)."""
-    h = v - human_target(cfg, lam_intact)
     U = jnp.sum(cfg.R_x * x**2, -1) + jnp.sum(cfg.R_u * u**2, -1)
-    return U + use_human * (cfg.R_v * v**2 + cfg.mu * h**2)
+    if not use_human:
+        return U
+    h = v - human_target(cfg, lam_intact)
+    return U + cfg.R_v * v**2 + cfg.mu * h**2
 
 
 # ----------------------------------------------------------------------------- losses (one phase)
@@ -119,10 +127,11 @@ def td_error(critic, robot, human, cfg: DHDPConfig, x, v, u, U, x_next, z_next,
     constant for differentiation (semi-gradient TD); it is read from target_critic when
     given (update passes the weights on entry), else from critic."""
     tc = critic if target_critic is None else target_critic
-    v_next = nets.actor_apply(human, z_next)[0] * use_human
+    v_next = _human_action(human, z_next, use_human)
     q_next = nets.critic_apply(tc, x_next, v_next, nets.actor_apply(robot, x_next))
     target = lax.stop_gradient(U + cfg.gamma * (1.0 - terminal) * q_next)
-    return target - nets.critic_apply(critic, x, v * use_human, u)
+    v = v if use_human else jnp.zeros(())
+    return target - nets.critic_apply(critic, x, v, u)
 
 
 def critic_loss(critic, robot, human, cfg, x, v, u, U, x_next, z_next, terminal=False,
@@ -134,18 +143,18 @@ def critic_loss(critic, robot, human, cfg, x, v, u, U, x_next, z_next, terminal=
 
 def actor_loss(robot, human, critic, x, z, use_human: bool = True):
     """0.5 Q(x, pi_v(z), pi_u(x))^2 for one phase: drives the predicted cost-to-go to 0."""
-    v = nets.actor_apply(human, z)[0] * use_human
+    v = _human_action(human, z, use_human)
     return 0.5 * nets.critic_apply(critic, x, v, nets.actor_apply(robot, x)) ** 2
 
 
 # ----------------------------------------------------------------------------- update
 
 
-def _descend(loss_fn, params: tuple, lrs: tuple, tol, max_epochs: int, frozen):
-    """Plain gradient descent on loss_fn(params) (params: a tuple of pytrees, one learning
+def _descend(loss_fn, params: tuple, lrs: tuple, tol, max_epochs: int, skip):
+    """Plain gradient descent on loss_fn(*params) (params: a tuple of pytrees, one learning
     rate each) for at most max_epochs steps, stopping once the loss is below tol or not
-    finite. A lane that is done (or starts frozen) keeps its weights: batch-independent.
-    Returns (params, steps taken, final loss)."""
+    finite. A lane that is done (or skipped from the start) keeps its weights, so results
+    do not depend on what else is in the batch. Returns (params, steps taken, final loss)."""
     grad_fn = jax.value_and_grad(lambda p: loss_fn(*p))
 
     def cond(c):
@@ -160,17 +169,17 @@ def _descend(loss_fn, params: tuple, lrs: tuple, tol, max_epochs: int, frozen):
         p = jax.tree.map(lambda old, new: jnp.where(done, old, new), p, stepped)
         return k + jnp.where(done, 0, 1), p, done
 
-    k, params, _ = lax.while_loop(cond, body, (jnp.int32(0), tuple(params), frozen))
+    k, params, _ = lax.while_loop(cond, body, (jnp.int32(0), tuple(params), skip))
     return params, k, loss_fn(*params)
 
 
 def _update_phase(use_human, max_epochs, cfg, critic, robot, human, x, z, u, v, U, x_next, z_next,
                   skip, terminal):
-    """Critic then actors for one phase; a skipped phase keeps its weights."""
-    # the target is fixed at the weights on entry: each update is one step of value iteration
-    frozen = critic
+    """Critic (target read from its weights on entry), then both actors through the new
+    critic; a skipped phase keeps its weights."""
+    on_entry = critic
     (critic,), k_c, e_c = _descend(
-        lambda c: critic_loss(c, robot, human, cfg, x, v, u, U, x_next, z_next, terminal, use_human, frozen),
+        lambda c: critic_loss(c, robot, human, cfg, x, v, u, U, x_next, z_next, terminal, use_human, on_entry),
         (critic,), (cfg.lr_critic,), cfg.critic_tol, max_epochs, skip)
     (robot, human), k_a, e_a = _descend(
         lambda r, h: actor_loss(r, h, critic, x, z, use_human),
@@ -180,10 +189,12 @@ def _update_phase(use_human, max_epochs, cfg, critic, robot, human, x, z, u, v, 
 
 
 def _rows_finite(a, n):
-    """(n,) bool: row i of a (leading axis n, or shared when a has no such axis) is finite."""
+    """(n,) bool: row i of a is finite; an array without a leading axis of n (z, a scalar)
+    is shared by all rows. Shapes are static, so the branch is too."""
     a = jnp.asarray(a)
-    ok = jnp.all(jnp.isfinite(a.reshape(a.shape[0], -1)), 1) if a.ndim and a.shape[0] == n else jnp.all(jnp.isfinite(a))
-    return jnp.broadcast_to(ok, (n,))
+    if a.ndim and a.shape[0] == n:
+        return jnp.all(jnp.isfinite(a.reshape(n, -1)), 1)
+    return jnp.broadcast_to(jnp.all(jnp.isfinite(a)), (n,))
 
 
 def update(state: DHDPState, cfg: DHDPConfig, x, z, u, v, U, x_next, z_next, valid=True,
@@ -200,7 +211,9 @@ def update(state: DHDPState, cfg: DHDPConfig, x, z, u, v, U, x_next, z_next, val
     skipped, finite (all weights finite afterwards; see reinit_if_bad).
     """
     n = N_PHASES
-    v = jnp.broadcast_to(jnp.asarray(v, float), (n,)) * use_human
+    v = jnp.broadcast_to(jnp.asarray(v, float), (n,))
+    if not use_human:  # v and z are not read: a NaN there is no reason to skip
+        v, z, z_next = jnp.zeros(n), jnp.zeros(nets.N_Z), jnp.zeros(nets.N_Z)
     ok = jnp.broadcast_to(jnp.asarray(valid, bool), (n,))
     for a in (x, z, u, v, U, x_next, z_next):
         ok = ok & _rows_finite(a, n)

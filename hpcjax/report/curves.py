@@ -1,11 +1,10 @@
 """Learning-curve figures: mean over seeds with a 95 % band, one line per run."""
 from __future__ import annotations
 
-import io
 
 import numpy as np
 
-from hpcjax.io import atomic_write_bytes
+from hpcjax.io import save_figure
 from hpcjax.report import metrics
 
 LABELS = {"stage_cost": "stage cost (U / 25)", "peak_error": "peak error (dP / bound)^2", "symmetry": "symmetry |SI| (mean)"}
@@ -39,8 +38,4 @@ def plot_curves(path, runs: dict, prefix: str = "train", title: str = "") -> Non
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle((title + " — " if title else "") + f"mean and 95 % CI over seeds (seeds {sorted(n_seeds)}, trials {sorted(n_trials)})", fontsize=10)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    save_figure(fig, path, dpi=110)

@@ -7,7 +7,7 @@ import io
 import numpy as np
 
 from hpcjax.control.fsic import PHASES
-from hpcjax.io import atomic_write_bytes, atomic_write_text
+from hpcjax.io import atomic_write_text, save_figure
 
 PHASE_COLOURS = ("#d8e8f5", "#e3f1dc", "#fbe7d0", "#efdff2")
 
@@ -90,8 +90,4 @@ def plot_knees(path, trace, g, title: str = "") -> None:
     axes[0].legend(handles=handles, loc="lower left", ncol=4, fontsize=8, framealpha=0.8)
     status = ", ".join(f"{p} {int(s):+d}" for p, s in zip(PHASES, g.status))
     fig.suptitle((title + "  " if title else "") + f"valid={bool(g.valid)}  status: {status}", fontsize=10)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    save_figure(fig, path, dpi=120)
