@@ -334,6 +334,8 @@ def test_cmarl_and_single_differ_single_ignores_v():
         np.testing.assert_array_equal(a, b)
     for a, b in zip(jax.tree.leaves(s_a.human), jax.tree.leaves(state.human)):
         np.testing.assert_array_equal(a, b)  # single never trains the human actor
+    _, info = upd_s(state, cfg, x, z.at[0].set(jnp.nan), u, v.at[1].set(jnp.nan), U, xn, zn)
+    assert not bool(jnp.any(info["skipped"]))  # single reads neither v nor z
     c_a, _ = upd_c(state, cfg, x, z, u, v, U, xn, zn)
     c_b, _ = upd_c(state, cfg, x, z, u, -v, U, xn, zn)
     assert not np.allclose(c_a.critic["W1"], c_b.critic["W1"])

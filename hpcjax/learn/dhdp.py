@@ -8,7 +8,10 @@ v = pi_v(z). One learning step (`update`), for each phase at once (vmap over pha
    update is one step of fitted value iteration (re-reading it at every epoch chases the
    target: on the LQ test some learners diverged by 1e3-1e4x);
 2. actors: gradient steps on 0.5 Q(x, pi_v(z), pi_u(x))^2 through the new critic (whose
-   weights stay fixed), robot and human together, each with its own learning rate.
+   weights stay fixed), robot and human together, each with its own learning rate. This
+   drives Q to 0, not to its minimum: it finds the best action only where the least
+   reachable Q is near 0 or the critic's curvature in (u, v) is right; elsewhere the
+   actors follow the critic's slope towards the action limits.
 
 Each stage is a bounded `lax.while_loop` (at most `max_epochs` steps, stopping once the loss
 is below its tolerance). Under vmap a while_loop runs until every lane has stopped, so each
