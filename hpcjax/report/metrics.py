@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
-FAIL_PEAK_DEG = np.array([14.0, 10.0, 12.0, 8.0])
+from hpcjax.gait.safety import Bounds
+
+FAIL_PEAK_DEG = np.asarray(Bounds().fail_peak_deg)  # the failure bounds normalise the peak error
 COST_SCALE = 25.0
 CRITERIA = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "success_rate")
 

@@ -6,8 +6,6 @@ the knee commands (held over the tick), then `substeps` linearly implicit steps.
 """
 from __future__ import annotations
 
-import math
-
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -102,10 +100,8 @@ def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0)
         q, v, knees = carry
         t = n * cfg.tick
         mass, force, jac, load = dynamics.linearise(w, task, t, q, v, amp, terms)
-        knees = fsic.KneeState(
-            *jax.vmap(lambda s, qq, qd, own, other: tuple(
-                jax.tree_util.tree_leaves(fsic.next_phase(cfg.rules, s, qq, qd, own, other))
-            ))(knees, q[2:], v[2:], load, load[::-1])
+        knees = jax.vmap(lambda s, qq, qd, own, other: fsic.next_phase(cfg.rules, s, qq, qd, own, other))(
+            knees, q[2:], v[2:], load, load[::-1]
         )
         c = jax.vmap(fsic.command)(imp, knees.phase, q[2:], v[2:])
         torque = -w.gear * c
@@ -167,9 +163,3 @@ def evaluate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0,
     reference's sensor noise to the measured peak errors; key=None measures without noise."""
     return gait_features(cfg, simulate(w, cfg, task, impedance, human_action), key)
 
-
-def world_pelvis_height(trace: Trace):
-    return PLATFORM_TOP + trace.q[:, 1]
-
-
-DEG = math.pi / 180.0
