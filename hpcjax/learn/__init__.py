@@ -17,10 +17,11 @@ from hpcjax.learn.dhdp import (
     td_error,
     update,
 )
+from hpcjax.learn.config import LearnConfig
 from hpcjax.learn.registry import ALGORITHMS, Algorithm, get, register
 
 __all__ = [
-    "ACTION_BOUNDS", "ALGORITHMS", "Algorithm", "DHDPConfig", "DHDPState", "act", "actor_loss",
+    "ACTION_BOUNDS", "ALGORITHMS", "Algorithm", "DHDPConfig", "DHDPState", "LearnConfig", "act", "actor_loss",
     "critic_loss", "explore", "get", "human_target", "init", "is_finite", "register",
     "reinit_if_bad", "scale_actions", "stage_cost", "td_error", "update",
 ]

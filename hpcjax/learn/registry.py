@@ -6,7 +6,12 @@ network units [-1, 1]):
   init(key, cfg) -> state
   act(state, x, z) -> (u (4, 3), v (4,))
   update(state, cfg, x, z, u, v, U, x_next, z_next, valid=True, terminal=False) -> (state, info)
-  cost(cfg, x, u, v, lam_intact) -> U (4,)   (the stage cost this algorithm learns from)
+  cost(cfg, x, u, v, lam_intact) -> U (4,), or a dict of cost parts (e.g. one per agent)
+      holding the shared stage cost under "total"; update receives it as returned, and the
+      trainer records and reports "total", so every algorithm is scored on the same cost.
+cfg is the one LearnConfig (hpcjax.learn.config) for every algorithm; each reads its fields.
+State may hold anything (replay buffers, target networks, a PRNG key); the trainer checks all
+its floating leaves for finiteness and re-initialises it with init on NaN or repeated failure.
 """
 from __future__ import annotations
 

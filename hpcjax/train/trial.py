@@ -26,6 +26,7 @@ from flax import struct
 from hpcjax.control import fsic
 from hpcjax.gait import safety
 from hpcjax.learn import dhdp
+from hpcjax.learn.config import LearnConfig
 from hpcjax.learn.registry import Algorithm
 from hpcjax.sim import model, rollout
 from hpcjax.sim.tasks import Task
@@ -36,7 +37,7 @@ N_PHASES = 4
 @struct.dataclass
 class TrialConfig:
     sim: rollout.SimConfig = rollout.SimConfig()
-    learn: dhdp.DHDPConfig = dhdp.DHDPConfig()
+    learn: LearnConfig = LearnConfig()
     task: Task = Task()
     steps: int = struct.field(pytree_node=False, default=300)
     conv_window: int = struct.field(pytree_node=False, default=10)
@@ -136,6 +137,12 @@ def init(cfg: TrialConfig, algo: Algorithm, key, init_impedance) -> TrialState:
     )
 
 
+def all_finite(tree):
+    """One bool: every leaf of a learner state is finite (any algorithm's state pytree)."""
+    leaves = [jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves(tree) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.inexact)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.ones((), bool)
+
+
 def human_offset(cfg: TrialConfig, algo: Algorithm, v):
     """The human's one step-length offset per gait cycle: the phases' human actions averaged."""
     return jnp.mean(v) * cfg.learn.human_bound * algo.uses_human
@@ -151,14 +158,15 @@ def make_step(cfg: TrialConfig, algo: Algorithm, walker: model.Walker):
         x, z = observe(cfg, g)
         x = jnp.where(g.valid, jnp.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0), x)
         lam_i = g.intact.step
-        U = algo.cost(lc, x, s.u, s.v, lam_i)
+        U = algo.cost(lc, x, s.u, s.v, lam_i)  # (4,) or a dict of parts with the shared "total"
+        U_total = U["total"] if isinstance(U, dict) else U
         active = ~s.done
         learner = s.learner
         reinit = jnp.zeros((), bool)
         if cfg.learn_enabled:
             new, info = algo.update(learner, lc, s.x, s.z, s.u, s.v, U, x, z, valid=g.valid & s.have_prev & active)
             learner = jax.tree.map(lambda a, b: jnp.where(active, a, b), new, learner)
-            bad_net = ~jnp.all(dhdp.is_finite(learner))
+            bad_net = ~all_finite(learner)
         else:
             bad_net = jnp.zeros((), bool)
 
@@ -204,7 +212,7 @@ def make_step(cfg: TrialConfig, algo: Algorithm, walker: model.Walker):
             step_si=g.step_si,
             status=status,
             phase_cost=g.cost,
-            stage_cost=jnp.where(s.have_prev, U, jnp.nan),
+            stage_cost=jnp.where(s.have_prev, U_total, jnp.nan),
             u=u_imp,
             v=v_m,
             valid=g.valid,

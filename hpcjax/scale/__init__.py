@@ -1,0 +1,1 @@
+"""Scaling out: the trial axis over devices (and processes), and grid sweeps."""
