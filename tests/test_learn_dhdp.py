@@ -341,3 +341,21 @@ def test_cmarl_and_single_differ_single_ignores_v():
     assert not np.allclose(c_a.critic["W1"], c_b.critic["W1"])
     assert not np.allclose(c_a.human["W1"], state.human["W1"])
     assert not np.allclose(c_a.critic["W1"], s_a.critic["W1"])
+
+
+def test_biased_critic_option():
+    """critic_bias=True gives the critic hidden and output biases (so Q need not be odd in its
+    inputs); updates and re-initialisation keep that structure and stay finite."""
+    cfg = learn.DHDPConfig(critic_bias=True)
+    s = dhdp.init(jax.random.key(0), cfg)
+    assert set(s.critic) == {"W1", "b1", "W2", "b2"}
+    x, z = 0.1 * jnp.ones((4, 4)), 0.1 * jnp.ones(2)
+    u, v = dhdp.act(s, x, z)
+    q = lambda c, sign: dhdp._q(jax.tree.map(lambda a: a[0], c), sign * x[0], sign * v[0], sign * u[0])
+    s2 = s.replace(critic={**s.critic, "b2": s.critic["b2"] + 1.0})
+    assert abs(float(q(s2.critic, 1.0) + q(s2.critic, -1.0))) > 1.0  # not odd
+    new, info = jax.jit(lambda s: dhdp.update(s, cfg, x, z, u, v, jnp.ones(4), x, z))(s)
+    assert bool(jnp.all(info["finite"])) and int(jnp.max(info["critic_epochs"])) > 0
+    assert not np.allclose(new.critic["b1"], s.critic["b1"])
+    fresh = dhdp.reinit_if_bad(jax.random.key(1), new, True)
+    assert set(fresh.critic) == {"W1", "b1", "W2", "b2"}

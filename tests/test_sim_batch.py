@@ -50,14 +50,28 @@ def test_task_params_vmap(walker, sim_cfg):
 
 
 def test_human_action_moves_step_length_monotonically(walker, sim_cfg):
+    """The human drives the prosthetic-side hip: its step length, and so the step-length
+    asymmetry, rises with v while the intact step barely moves; with human_hips="both" both
+    legs move alike and the asymmetry stays put."""
     vs = jnp.linspace(-0.1, 0.1, 9)
-    f = jax.jit(jax.vmap(lambda v: rollout.evaluate(walker, sim_cfg, tasks.get("level"), fsic.TARGET, v)))
-    g = jax.tree.map(np.asarray, f(vs))
-    assert g.valid.all()
-    for steps in (g.prosthetic.step, g.intact.step):
-        assert np.all(np.diff(steps) > 0), steps
+
+    def run(cfg):
+        f = jax.jit(jax.vmap(lambda v: rollout.evaluate(walker, cfg, tasks.get("level"), fsic.TARGET, v)))
+        g = jax.tree.map(np.asarray, f(vs))
+        assert g.valid.all()
+        return g
+
+    g = run(sim_cfg)
+    assert np.all(np.diff(g.prosthetic.step) > 0), g.prosthetic.step
+    assert np.all(np.diff(g.step_err) > 0), g.step_err
     slope = np.polyfit(np.asarray(vs), g.prosthetic.step, 1)[0]
     assert 0.7 < slope < 1.3  # about one metre of step length per metre of v
+    assert np.ptp(g.intact.step) < 0.02
+
+    both = run(sim_cfg.replace(human_hips="both"))
+    for steps in (both.prosthetic.step, both.intact.step):
+        assert np.all(np.diff(steps) > 0), steps
+    assert np.abs(both.step_err).max() < 0.02
 
 
 def test_unwalkable_impedance_is_flagged_not_crashing(walker, sim_cfg):

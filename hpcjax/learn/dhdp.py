@@ -50,9 +50,23 @@ class DHDPState:
 # ----------------------------------------------------------------------------- set-up
 
 
+def _fresh(key, n_hidden: int, critic_bias: bool) -> DHDPState:
+    params = nets.init_networks(key, N_PHASES, n_hidden)
+    if critic_bias:
+        params["critic"] = nets.init_biased_critic(jax.random.fold_in(key, 1), N_PHASES, nets.N_CRITIC_IN, n_hidden)
+    return DHDPState(**params)
+
+
 def init(key, cfg: DHDPConfig = DHDPConfig()) -> DHDPState:
     """Fresh networks for the four phases (independent keys per phase)."""
-    return DHDPState(**nets.init_networks(key, N_PHASES, cfg.n_hidden))
+    return _fresh(key, cfg.n_hidden, cfg.critic_bias)
+
+
+def _q(critic, x, v, u):
+    """Q(x, v, u) for one phase, with or without biases (the pytree's structure is static)."""
+    if "b1" in critic:
+        return nets.biased_critic_apply(critic, jnp.concatenate([x, jnp.reshape(v, (nets.N_V,)), u]))
+    return nets.critic_apply(critic, x, v, u)
 
 
 def _human_action(human, z, use_human: bool):
@@ -106,10 +120,10 @@ def td_error(critic, robot, human, cfg: DHDPConfig, x, v, u, U, x_next, z_next,
     given (update passes the weights on entry), else from critic."""
     tc = critic if target_critic is None else target_critic
     v_next = _human_action(human, z_next, use_human)
-    q_next = nets.critic_apply(tc, x_next, v_next, nets.actor_apply(robot, x_next))
+    q_next = _q(tc, x_next, v_next, nets.actor_apply(robot, x_next))
     target = lax.stop_gradient(U + cfg.gamma * (1.0 - terminal) * q_next)
     v = v if use_human else jnp.zeros(())
-    return target - nets.critic_apply(critic, x, v, u)
+    return target - _q(critic, x, v, u)
 
 
 def critic_loss(critic, robot, human, cfg, x, v, u, U, x_next, z_next, terminal=False,
@@ -122,7 +136,7 @@ def critic_loss(critic, robot, human, cfg, x, v, u, U, x_next, z_next, terminal=
 def actor_loss(robot, human, critic, x, z, use_human: bool = True):
     """0.5 Q(x, pi_v(z), pi_u(x))^2 for one phase: drives the predicted cost-to-go to 0."""
     v = _human_action(human, z, use_human)
-    return 0.5 * nets.critic_apply(critic, x, v, nets.actor_apply(robot, x)) ** 2
+    return 0.5 * _q(critic, x, v, nets.actor_apply(robot, x)) ** 2
 
 
 # ----------------------------------------------------------------------------- update
@@ -222,7 +236,7 @@ def reinit_if_bad(key, state: DHDPState, bad_mask_per_phase=False) -> DHDPState:
     """Fresh networks (from key) for the phases flagged by the caller or whose weights are
     not finite; the other phases keep theirs."""
     n_hidden = state.robot["W1"].shape[-2]
-    fresh = DHDPState(**nets.init_networks(key, N_PHASES, n_hidden))
+    fresh = _fresh(key, n_hidden, "b1" in state.critic)
     bad = jnp.broadcast_to(jnp.asarray(bad_mask_per_phase, bool), (N_PHASES,)) | ~is_finite(state)
     pick = lambda f, o: jnp.where(bad.reshape((N_PHASES,) + (1,) * (o.ndim - 1)), f, o)
     return jax.tree.map(pick, fresh, state)

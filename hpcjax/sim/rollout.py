@@ -33,6 +33,9 @@ class SimConfig:
     bounds: safety.Bounds = safety.Bounds()
     ref_step: float = 0.75  # lambda_o, m
     human_gain: float = 1.0 / 0.75  # hip swing amplitude change per metre of step-length offset
+    # which hips the human's step-length channel drives: "prosthetic" (the residual-limb hip,
+    # the authors' right-hip human actuator in WalkerModel_RK_Torque_dual_ba_short.osim) or "both"
+    human_hips: str = struct.field(pytree_node=False, default="prosthetic")
     fall_height: float = 0.6  # pelvis height (m, above the platform top) that counts as a fall
     sensor_noise_deg: float = SENSOR_NOISE_DEG
 
@@ -70,9 +73,16 @@ class Gait:
 
 
 def human_amplitude(cfg: SimConfig, human_action):
-    """The human's action v (desired step-length offset, m) scales both hips' swing amplitude
-    by 1 + gain * v; the effect on step length is monotone over the action range."""
-    return 1.0 + cfg.human_gain * human_action
+    """Hip swing amplitudes [left, right]: the human's action v (desired step-length offset, m)
+    scales the prosthetic-side (right) hip's swing by 1 + gain * v (or both hips' with
+    human_hips="both"). On the prosthetic hip alone it moves the step-length asymmetry, which
+    is what the human agent is there to correct; on both hips it moves both legs alike."""
+    scaled = 1.0 + cfg.human_gain * human_action
+    if cfg.human_hips == "both":
+        return jnp.stack([scaled, scaled])
+    if cfg.human_hips == "prosthetic":
+        return jnp.stack([jnp.ones_like(scaled), scaled])
+    raise ValueError(f"unknown human_hips {cfg.human_hips!r}; choose 'prosthetic' or 'both'")
 
 
 def _terms(cfg: SimConfig, w: Walker, task: Task):
