@@ -75,9 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--backend", default="analytic", choices=["analytic", "mjx"], help="rigid-body terms: closed form or MJX")
     s.set_defaults(run=_simulate)
 
-    from hpcjax import cli_train
+    from hpcjax import cli_reproduce, cli_sweep, cli_train
 
-    cli_train.add_commands(sub)
+    for module in (cli_train, cli_reproduce, cli_sweep):
+        module.add_commands(sub)
     return p
 
 

@@ -12,6 +12,60 @@ def _chunk_for(steps: int, want: int = 25) -> int:
     return max(d for d in range(1, min(want, steps) + 1) if steps % d == 0)
 
 
+def study_meta(algo, task_name: str, batch, impedances, rows, cfg, chunk: int, eval_steps: int) -> dict:
+    """What `config.json` records of one study (algorithm x task x trials); a resume must match it."""
+    from hpcjax.train import runner
+
+    return {
+        "algo": algo.name,
+        "task": task_name,
+        "seeds": [int(s) for s in sorted(set(batch.seeds.tolist()))],
+        "impedances": str(impedances),
+        "rows": [int(r) for r in rows],
+        "steps": cfg.steps,
+        "chunk_steps": chunk,
+        "eval_steps": eval_steps,
+        "config": runner.config_dict(cfg),
+    }
+
+
+def run_study(out, cfg, algo, batch, meta: dict, *, chunk: int, checkpoint_every: int = 1, resume: bool = False,
+              progress=True, eval_steps: int = 0, label: str = "") -> dict:
+    """Train one study into `out` (config.json, checkpoints/, records.npz, summary.json, the
+    layout `hpcjax train` and `hpcjax report` share) and return its summary."""
+    from hpcjax import io
+    from hpcjax.report import metrics
+    from hpcjax.train import runner
+
+    out = Path(out)
+    cfg_path = out / "config.json"
+    want = json.loads(json.dumps(meta))
+    if resume and cfg_path.exists():
+        old = json.loads(cfg_path.read_text())
+        if old != want:
+            diff = sorted(k for k in set(old) | set(want) if old.get(k) != want.get(k))
+            raise ValueError(f"{cfg_path}: --resume with different settings ({', '.join(diff)}); use the original command")
+    else:
+        io.atomic_write_json(cfg_path, meta)
+    res = runner.run_trials(
+        cfg, algo, batch, chunk=chunk, checkpoint_dir=out / "checkpoints", checkpoint_every=checkpoint_every,
+        resume=resume, progress=progress, eval_steps=eval_steps, label=label,
+    )
+    runner.save_records(out / "records.npz", batch, res["records"], res["eval"])
+    rec = runner.load_records(out / "records.npz")
+    summ = {algo.name: {"train": metrics.summary(rec, "train")}}
+    if eval_steps:
+        summ[algo.name]["eval"] = metrics.summary(rec, "eval")
+    summ[algo.name]["task"] = meta["task"]
+    summ[algo.name]["timing"] = res["timing"]
+    runner.write_json(out / "summary.json", summ)
+    t = summ[algo.name]["train"]
+    print(f"{algo.name} on {meta['task']}: {t['trials']} trials, success {t['success_rate']['mean']:.2f}, "
+          f"wall {res['timing']['wall_s']:.1f} s ({res['timing']['learning_steps_per_s'] or 0:.0f} learning steps/s); wrote {out}",
+          flush=True)
+    return summ
+
+
 def _train(args) -> int:
     import numpy as np
 
@@ -42,42 +96,9 @@ def _train(args) -> int:
 
     batch = runner.Batch.grid(range(args.seed0, args.seed0 + args.seeds), table[rows], rows)
     chunk = _chunk_for(cfg.steps, args.chunk)
-    meta = {
-        "algo": algo.name,
-        "task": args.task,
-        "seeds": [int(s) for s in sorted(set(batch.seeds.tolist()))],
-        "impedances": str(args.impedances),
-        "rows": rows,
-        "steps": cfg.steps,
-        "chunk_steps": chunk,
-        "eval_steps": args.eval_steps,
-        "config": runner.config_dict(cfg),
-    }
-    cfg_path = out / "config.json"
-    if args.resume and cfg_path.exists():
-        old = json.loads(cfg_path.read_text())
-        if old != json.loads(json.dumps(meta)):
-            diff = sorted(k for k in meta if old.get(k) != json.loads(json.dumps(meta)).get(k))
-            raise ValueError(f"{cfg_path}: --resume with different settings ({', '.join(diff)}); use the original command")
-    else:
-        io.atomic_write_json(cfg_path, meta)
-    res = runner.run_trials(
-        cfg, algo, batch, chunk=chunk, checkpoint_dir=out / "checkpoints", checkpoint_every=args.checkpoint_every,
-        resume=args.resume, progress=not args.quiet, eval_steps=args.eval_steps,
-    )
-    runner.save_records(out / "records.npz", batch, res["records"], res["eval"])
-    from hpcjax.report import metrics
-
-    rec = runner.load_records(out / "records.npz")
-    summ = {algo.name: {"train": metrics.summary(rec, "train")}}
-    if args.eval_steps:
-        summ[algo.name]["eval"] = metrics.summary(rec, "eval")
-    summ[algo.name]["task"] = args.task
-    summ[algo.name]["timing"] = res["timing"]
-    runner.write_json(summary_path, summ)
-    t = summ[algo.name]["train"]
-    print(f"{algo.name} on {args.task}: {t['trials']} trials, success {t['success_rate']['mean']:.2f}, "
-          f"wall {res['timing']['wall_s']:.1f} s ({res['timing']['learning_steps_per_s'] or 0:.0f} learning steps/s); wrote {out}")
+    meta = study_meta(algo, args.task, batch, args.impedances, rows, cfg, chunk, args.eval_steps)
+    run_study(out, cfg, algo, batch, meta, chunk=chunk, checkpoint_every=args.checkpoint_every, resume=args.resume,
+              progress=not args.quiet, eval_steps=args.eval_steps)
     return 0
 
 
@@ -113,6 +134,11 @@ def _report(args) -> int:
     runs = {}
     for d in args.runs:
         d = Path(d)
+        if (d / "sweep.json").is_file():  # a sweep folder: one run per group and hyper-parameter point
+            from hpcjax.scale import sweep
+
+            runs.update(sweep.report_runs(d))
+            continue
         sp = d / "summary.json"
         if not sp.is_file():
             raise ValueError(f"{d}: no summary.json (is the run finished?)")

@@ -298,8 +298,8 @@ def test_traced_hyperparameters_do_not_recompile():
 
 
 def test_registry_rejects_unknown_names():
-    with pytest.raises(ValueError, match=r"unknown algorithm 'coma'.*cmarl.*single"):
-        learn.get("coma")
+    with pytest.raises(ValueError, match=r"unknown algorithm 'qmix'.*cmarl.*coma.*maddpg.*single"):
+        learn.get("qmix")
     with pytest.raises(ValueError, match="already registered"):
         learn.register(learn.ALGORITHMS["cmarl"])
     assert set(learn.ALGORITHMS) >= {"cmarl", "single"}

@@ -30,5 +30,35 @@ class LearnConfig:
     critic_tol: float = 1e-3  # stop once 0.5 eps^2 < critic_tol
     actor_tol: float = 1e-2  # stop once 0.5 Q^2 < actor_tol
     actuator_noise: float = 0.01  # exploration, in units of the action bound
+    human_noise: float = 0.0  # the human's exploration, std in network units (none in the reference)
     max_epochs: int = struct.field(pytree_node=False, default=100)
     n_hidden: int = struct.field(pytree_node=False, default=6)
+    # dHDP critic with biases (hidden and output): off in the authors' scripts. Without them the
+    # critic is odd in [x; v; u] and cannot fit a cost-to-go that is even around the target.
+    critic_bias: bool = struct.field(pytree_node=False, default=False)
+
+    # ---- COMA and MADDPG baselines (hpcjax.learn.coma, hpcjax.learn.maddpg) ----
+    # Cost split (hpcjax.learn.marl.cost): the robot's part is the kinematic terms
+    # R_x[2:] . (dP, dD)^2 + R_u . u^2, the human's the symmetry terms R_x[:2] . (dtau, dlam)^2
+    # + R_v v^2 + mu h^2; they sum to the shared U. Each agent's cost is its own part plus
+    # cost_mix times the other's: 0 splits fully, 1 gives both the shared U.
+    cost_mix: float = 0.0
+    # the critics model cost-to-go / value_scale (their targets are U / value_scale): keeps
+    # the networks' outputs of order 1 whatever the cost's units (actors are scale-free)
+    value_scale: float = 100.0
+    target_tau: float = 0.01  # soft update of the target networks (both): w' <- (1 - tau) w' + tau w
+    critic_hidden: int = struct.field(pytree_node=False, default=16)  # biased centralised critics
+    # MADDPG (Adam on every network)
+    maddpg_lr_critic: float = 1e-2
+    maddpg_lr_robot: float = 1e-3
+    maddpg_lr_human: float = 1e-3
+    maddpg_buffer: int = struct.field(pytree_node=False, default=1024)  # replay transitions per phase
+    maddpg_batch: int = struct.field(pytree_node=False, default=32)  # minibatch (newest transition included)
+    maddpg_steps: int = struct.field(pytree_node=False, default=1)  # minibatch gradient steps per update
+    # COMA (Adam on every network)
+    coma_lr_critic: float = 1e-2
+    coma_lr_robot: float = 3e-4  # at 1e-3 the LQ test's policies wander off after converging
+    coma_lr_human: float = 3e-4
+    coma_sigma: float = 0.2  # std of the Gaussian policies around their tanh means, network units
+    coma_samples: int = struct.field(pytree_node=False, default=16)  # counterfactual actions per agent
+    coma_steps: int = struct.field(pytree_node=False, default=2)  # critic and policy steps per update

@@ -55,3 +55,43 @@ def init_networks(key, n_phases: int = 4, n_hidden: int = 6) -> dict:
     params = tree.unflatten([p.reshape((n_phases,) + s) for p, s in zip(parts, leaves)])
     params["critic"] = jax.tree.map(lambda a: CRITIC_SCALE * a, params["critic"])
     return params
+
+
+# ----------------------------------------------------------------------------- biased critics
+# For the COMA and MADDPG baselines (hpcjax.learn.coma, hpcjax.learn.maddpg): their actors
+# follow the critic's slope in the actions, so the critic must model a cost-to-go that is
+# even around its minimum (a bias-free network is odd in its input, see the note above).
+# One tanh layer with biases and a biased linear output.
+
+
+def biased_critic_shapes(n_in: int, n_hidden: int) -> dict:
+    return {"W1": (n_hidden, n_in), "b1": (n_hidden,), "W2": (1, n_hidden), "b2": (1,)}
+
+
+def biased_critic_size(n_in: int, n_hidden: int) -> int:
+    return sum(math.prod(s) for s in biased_critic_shapes(n_in, n_hidden).values())
+
+
+def biased_critic_from_uniform(w, n_in: int, n_hidden: int) -> dict:
+    """A biased critic per row of w (n_phases, biased_critic_size) uniform in [-1, 1]:
+    LeCun-uniform weights (+-sqrt(3 / fan_in): unit-variance pre-activations for unit
+    inputs), hidden biases in [-1, 1] so the units' kinks spread over the inputs' range,
+    output weights times CRITIC_SCALE and output bias 0 so the first estimates are small.
+    Callers draw one uniform array for all their networks: a draw per matrix costs seconds
+    of compile time inside jit."""
+    shapes = biased_critic_shapes(n_in, n_hidden)
+    scale = {"W1": math.sqrt(3.0 / n_in), "b1": 1.0, "W2": CRITIC_SCALE * math.sqrt(3.0 / n_hidden), "b2": 0.0}
+    sizes = [math.prod(s) for s in shapes.values()]
+    parts = jnp.split(w, np.cumsum(sizes)[:-1], axis=1)
+    return {k: scale[k] * p.reshape((w.shape[0],) + s) for (k, s), p in zip(shapes.items(), parts)}
+
+
+def init_biased_critic(key, n_phases: int, n_in: int, n_hidden: int) -> dict:
+    """Fresh biased critics (see biased_critic_from_uniform), a leading axis of n_phases."""
+    w = jax.random.uniform(key, (n_phases, biased_critic_size(n_in, n_hidden)), minval=-1.0, maxval=1.0)
+    return biased_critic_from_uniform(w, n_in, n_hidden)
+
+
+def biased_critic_apply(params: dict, s):
+    """W2 tanh(W1 s + b1) + b2 as a scalar (one phase; s the concatenated inputs)."""
+    return (params["W2"] @ jnp.tanh(params["W1"] @ s + params["b1"]) + params["b2"])[0]

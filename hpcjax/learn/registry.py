@@ -1,5 +1,6 @@
 """Learning algorithms by name, each a bundle of pure functions with one interface, so a
-trainer can swap them (and COMA or MADDPG can be added with `register`).
+trainer can swap them: dHDP with and without the human, and the COMA and MADDPG baselines
+(hpcjax.learn.coma, hpcjax.learn.maddpg); more can be added with `register`.
 
 An Algorithm's functions (state: any pytree of learner state; x (4, 4), z (2,); actions in
 network units [-1, 1]):
@@ -19,7 +20,7 @@ import dataclasses
 from functools import partial
 from typing import Callable
 
-from hpcjax.learn import dhdp
+from hpcjax.learn import coma, dhdp, maddpg
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +61,12 @@ def register(algorithm: Algorithm) -> Algorithm:
 
 register(_dhdp("cmarl", True, "w/human: dHDP robot and human actors sharing one critic per phase"))
 register(_dhdp("single", False, "wout/human: dHDP robot actor only; v = 0 and no h-term in the cost"))
+register(Algorithm("coma", coma.init, coma.act, coma.update, coma.cost, True,
+                   "COMA: one centralised critic per phase on the shared cost, Gaussian policies "
+                   "following counterfactual advantages (the other agent's action fixed)"))
+register(Algorithm("maddpg", maddpg.init, maddpg.act, maddpg.update, maddpg.cost, True,
+                   "MADDPG: a centralised critic per agent and phase on its part of the split "
+                   "cost, deterministic policy gradients, target networks, a replay buffer"))
 
 
 def get(name: str) -> Algorithm:

@@ -51,3 +51,52 @@ def shard(tree, m: jax.sharding.Mesh):
     """Place every leaf with its leading (trial) axis split over the mesh."""
     s = trial_sharding(m)
     return jax.tree.map(lambda a: jax.device_put(a, s), tree)
+
+
+def process_mesh(per_process: int | None = None) -> jax.sharding.Mesh:
+    """A ('trials',) mesh over the first `per_process` local devices of every process (default:
+    all), process by process, so each process's rows of the trial axis are contiguous."""
+    by_proc: dict[int, list] = {}
+    for d in jax.devices():
+        by_proc.setdefault(d.process_index, []).append(d)
+    k = min(len(v) for v in by_proc.values()) if per_process is None else int(per_process)
+    short = {p: len(v) for p, v in by_proc.items() if len(v) < k}
+    if k < 1 or short:
+        raise ValueError(f"asked for {k} devices per process; processes have {({p: len(v) for p, v in by_proc.items()})}")
+    devs = [d for p in sorted(by_proc) for d in sorted(by_proc[p], key=lambda d: d.id)[:k]]
+    return mesh(len(devs), devices=devs)
+
+
+def put_global(tree, m: jax.sharding.Mesh):
+    """Host arrays (the same full copy on every process) -> global jax.Arrays split over the
+    mesh's trial axis; each process places only the rows of its own devices."""
+    s = trial_sharding(m)
+
+    def one(a):
+        a = np.asarray(a)
+        return jax.make_array_from_callback(a.shape, s, lambda idx: a[idx])
+
+    return jax.tree.map(one, tree)
+
+
+def local_rows(tree) -> tuple[np.ndarray, object]:
+    """(row indices, numpy tree) of the trial-axis rows this process holds (all of them in a
+    single process), in ascending order; works on global arrays spanning several processes."""
+    leaves, treedef = jax.tree.flatten(tree)
+    if not leaves:
+        raise ValueError("local_rows: empty tree")
+    rows, out = None, []
+    for a in leaves:
+        parts = {}
+        for sh in a.addressable_shards:
+            sl = sh.index[0] if sh.index else slice(None)
+            start, stop, _ = sl.indices(a.shape[0])
+            parts.setdefault(start, (stop, sh.data))  # replicated copies: keep one
+        starts = sorted(parts)
+        r = np.concatenate([np.arange(s, parts[s][0]) for s in starts])
+        if rows is None:
+            rows = r
+        elif not np.array_equal(rows, r):
+            raise ValueError("local_rows: leaves are split differently over the trial axis")
+        out.append(np.concatenate([np.asarray(parts[s][1]) for s in starts], axis=0))
+    return rows, jax.tree.unflatten(treedef, out)

@@ -94,8 +94,14 @@ def _leaf_spec(x) -> tuple[list[int], str]:
 
 
 def _host_all(leaves: list) -> list[np.ndarray]:
-    """One device->host transfer for all leaves (typed PRNG keys as their uint32 key data)."""
+    """One device->host transfer for all leaves (typed PRNG keys as their uint32 key data).
+    Arrays spanning several processes are gathered, so every process checksums the same bytes."""
     raw = [jax.random.key_data(x) if _is_prng_key(x) else x for x in leaves]
+    if any(isinstance(x, jax.Array) and not x.is_fully_addressable for x in raw):
+        from jax.experimental import multihost_utils
+
+        raw = [multihost_utils.process_allgather(x, tiled=True)
+               if isinstance(x, jax.Array) and not x.is_fully_addressable else x for x in raw]
     return [np.ascontiguousarray(np.asarray(a)) for a in jax.device_get(raw)]
 
 
@@ -159,7 +165,8 @@ class Checkpointer:
     ``fingerprint`` (JSON-serialisable dict: config, algorithm, batch shape, ...) is stored with
     each checkpoint; ``restore`` refuses (``CheckpointError``) to resume from checkpoints whose
     fingerprint differs and ``save`` refuses to write next to them, so they are never deleted.
-    One writer per directory; any number of readers.
+    One writer per directory (the processes of one jax.distributed job saving global arrays
+    together count as one: orbax coordinates them); any number of readers.
     """
 
     def __init__(self, directory, *, fingerprint: dict, keep: int = 3):
@@ -284,7 +291,7 @@ class Checkpointer:
         err = self._foreign_error(metas, "refusing to save")
         if err is not None:
             raise err
-        if self.directory.is_dir():
+        if self.directory.is_dir() and jax.process_index() == 0:  # one process tidies a shared directory
             for p in self.directory.iterdir():
                 if _TMP_SUFFIX in p.name and p.is_dir() and not p.is_symlink():
                     # left by a save that was killed; never a restorable checkpoint
@@ -368,7 +375,7 @@ class Checkpointer:
     def _quarantine(self, steps: list[int]) -> None:
         """Move corrupt steps newer than the restored one out of the way (never deleted)."""
         qdir = self.directory / _QUARANTINE
-        for s in steps:
+        for s in steps if jax.process_index() == 0 else ():  # one process moves shared files
             src = self._step_dir(s)
             if not src.exists():
                 continue

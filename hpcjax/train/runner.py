@@ -188,10 +188,14 @@ def run_trials(
     }
 
 
-def save_records(path, batch: Batch, records, eval_records=None) -> None:
+def save_records(path, batch: Batch, records, eval_records=None, extra: dict | None = None) -> None:
     """Per-trial records as one npz (written atomically): train_<field> (B, steps, ...),
-    eval_<field>, seeds, rows, inits."""
+    eval_<field>, seeds, rows, inits, and any `extra` arrays (e.g. a sweep's trial index)."""
     arrays = {"seeds": batch.seeds, "rows": batch.rows, "inits": batch.inits}
+    for k, v in (extra or {}).items():
+        if k in arrays or k.startswith(("train_", "eval_")):
+            raise ValueError(f"save_records: extra array {k!r} would shadow a record")
+        arrays[k] = np.asarray(v)
     for f in dataclasses.fields(records):
         arrays[f"train_{f.name}"] = np.asarray(getattr(records, f.name))
         if eval_records is not None:

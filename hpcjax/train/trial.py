@@ -191,6 +191,11 @@ def make_step(cfg: TrialConfig, algo: Algorithm, walker: model.Walker):
         u_imp = u * lc.action_bounds
         if cfg.explore:
             u_imp = dhdp.explore(k_explore, u_imp, lc.action_bounds, status == 1, lc.actuator_noise)
+            # the human explores too (lc.human_noise, network units; 0 in the reference)
+            v_noise = lc.human_noise * jax.random.normal(jax.random.fold_in(k_explore, 1), v.shape)
+            v = jnp.clip(v + jnp.where(jnp.all(status == 1), 0.0, v_noise), -1.0, 1.0)
+        # the learner learns from the action applied, noise included (network units)
+        u = jnp.where(lc.action_bounds > 0, u_imp / jnp.where(lc.action_bounds > 0, lc.action_bounds, 1.0), 0.0)
         reset12 = jnp.repeat(reset, 3)
         stepped = clip_impedance(cfg, s.impedance + u_imp.reshape(12))
         new_imp = jnp.where(reset12, s.init_impedance, stepped)

@@ -1,0 +1,68 @@
+"""Sub-command `hpcjax sweep`: a grid of trials from a TOML file, on every local device and,
+with jax.distributed, over several processes or hosts (see hpcjax.scale.sweep)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def _sweep(args) -> int:
+    from hpcjax.scale import distributed
+
+    info = distributed.resolve(args.coordinator, args.num_processes, args.process_id)
+    distributed.initialize(info)  # before anything else touches a JAX backend
+
+    from hpcjax.scale import sweep
+
+    spec = sweep.load(args.config)  # every check, nothing compiled yet
+    if args.devices_per_process is not None and args.devices_per_process < 1:
+        raise ValueError("--devices-per-process must be >= 1")
+    trials = spec.trials()
+    groups = spec.groups()
+    if args.dry_run:
+        print(f"{spec.name}: {len(groups)} group(s) x {len(trials)} trials "
+              f"({len(spec.points())} hyper-parameter point(s) x {len(spec.seeds)} seed(s) x "
+              f"{sum(len(i.rows) for i in spec.impedances)} initial impedance(s)), {spec.steps} steps + "
+              f"{spec.eval_steps} evaluation steps each")
+        for gid, _, _ in groups:
+            print(f"  {gid}")
+        for k, v in spec.grid.items():
+            print(f"  grid {k}: {[sweep._fmt_value(x) for x in v]}")
+        return 0
+    summ = sweep.run(spec, args.out, resume=args.resume, progress=not args.quiet,
+                     devices_per_process=args.devices_per_process)
+    out = Path(args.out)
+    if summ is None:
+        if (out / "summary.json").exists() and info.process_id == 0:
+            print(f"{out}: sweep already finished; results left as they are")
+        elif info.process_id != 0:
+            print(f"process {info.process_id}: shards written; process 0 merges into {out}")
+        return 0
+    lay = summ["layout"]
+    for gid, g in summ["groups"].items():
+        t = g["timing"].get("0") or {}
+        c = t.get("compiled", {}).get("chunk")
+        rate = t.get("evaluations_per_s")
+        success = ", ".join(format(p["train"]["success_rate"]["mean"], ".2f") for p in g["points"])
+        line = f"{gid}: {summ['trials_per_group']} trials, success by point {success}"
+        if c:
+            line += f"; chunk compile {c['compile_s']:.1f} s{' (from the cache)' if c['from_cache'] else ''}"
+        if rate:
+            line += f"; ~{rate * lay['processes']:.0f} evaluations/s"
+        print(line)
+    print(f"{spec.name}: {len(groups)} group(s) x {summ['trials_per_group']} trials on {lay['processes']} process(es), "
+          f"{lay['devices']} device(s); wrote {out / 'results.csv'}")
+    return 0
+
+
+def add_commands(sub) -> None:
+    s = sub.add_parser("sweep", help="a grid of trials (algorithms x tasks x seeds x impedances x hyper-parameters)")
+    s.add_argument("--config", required=True, help="the sweep's TOML file (see experiments/sweep_example.toml)")
+    s.add_argument("--out", required=True)
+    s.add_argument("--resume", action="store_true", help="continue a killed sweep from its checkpoints")
+    s.add_argument("--dry-run", action="store_true", help="check the sweep file and print its plan; run nothing")
+    s.add_argument("--devices-per-process", type=int, default=None, help="local devices to use (default: all)")
+    s.add_argument("--coordinator", default=None, help="HOST:PORT of process 0 (or JAX_COORDINATOR_ADDRESS)")
+    s.add_argument("--num-processes", type=int, default=None, help="processes in the job (or JAX_NUM_PROCESSES)")
+    s.add_argument("--process-id", type=int, default=None, help="this process, 0..N-1 (or JAX_PROCESS_ID)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(run=_sweep)
