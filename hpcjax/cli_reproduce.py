@@ -268,7 +268,7 @@ def write_report(proto: dict, out: Path) -> tuple[str, list[Path]]:
         fk, traces, gaits,
         ["before: the initial impedance (learning step 1)",
          f"after: the impedance of learning step {k + 1} ({'converged' if converged else 'not converged; last step'})"
-         f", human action {v_after * 1000:+.1f} mm"],
+         f", human action {round(v_after * 1000, 1) + 0.0:+.1f} mm"],
         f"Knee profiles, {label(ref)} on {bt} ground: trial 1 of {trials} (seed {int(rec['seeds'][0])}, "
         f"impedance row {int(rec['rows'][0])} of {proto['impedances_name']}), one 2.2 s evaluation each, "
         f"the second gait cycle of each knee")

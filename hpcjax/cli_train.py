@@ -67,8 +67,6 @@ def run_study(out, cfg, algo, batch, meta: dict, *, chunk: int, checkpoint_every
 
 
 def _train(args) -> int:
-    import numpy as np
-
     from hpcjax import io
     from hpcjax.learn import registry
     from hpcjax.sim import tasks
@@ -128,6 +126,7 @@ def report_table(runs: dict, prefix: str = "train") -> str:
 
 
 def _report(args) -> int:
+    from hpcjax import io
     from hpcjax.report import curves
     from hpcjax.train import runner
 
@@ -139,14 +138,7 @@ def _report(args) -> int:
 
             runs.update(sweep.report_runs(d))
             continue
-        sp = d / "summary.json"
-        if not sp.is_file():
-            raise ValueError(f"{d}: no summary.json (is the run finished?)")
-        try:
-            summ = json.loads(sp.read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{sp}: malformed ({e})") from None
-        runs[d.name] = (summ, runner.load_records(d / "records.npz"))
+        runs[d.name] = (io.read_summary(d), runner.load_records(d / "records.npz"))
     print("Training (final 10 active steps; mean ± std over trials)\n")
     print(report_table(runs, "train"))
     if any("eval" in s for summ, _ in runs.values() for s in summ.values()):

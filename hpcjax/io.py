@@ -41,6 +41,18 @@ def atomic_write_json(path, obj) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, allow_nan=True) + "\n")
 
 
+def read_summary(folder, what: str = "run"):
+    """A finished run's or sweep's summary.json; ValueError naming the folder if it is missing
+    (the run has not finished) or malformed."""
+    path = Path(folder) / "summary.json"
+    if not path.is_file():
+        raise ValueError(f"{folder}: no summary.json (is the {what} finished?)")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: malformed ({e})") from None
+
+
 def read_impedance_csv(path) -> np.ndarray:
     """(N, 12) impedances from a CSV with a header naming the 12 columns (an extra index
     column such as `row` is ignored)."""

@@ -17,6 +17,7 @@ from hpcjax import learn
 from hpcjax.learn import coma, dhdp, maddpg, marl
 from hpcjax.learn import networks as nets
 from hpcjax.learn import registry
+import linear_standin
 
 NAMES = ("coma", "maddpg")
 ROOT = Path(__file__).resolve().parents[1]
@@ -239,22 +240,7 @@ def test_nan_inputs_skip_the_phase(name):
 
 def _short_run(name, cfg, key, n_steps=12):
     """A random linear walker stand-in, the human state moving with the robot's."""
-    alg = learn.get(name)
-    k0, k1 = jax.random.split(key)
-    state = alg.init(k0, cfg)
-    x0 = 0.5 * jax.random.normal(k1, (4, 4))
-
-    def step(carry, _):
-        state, x = carry
-        z = x[0, :2]
-        u, v = alg.act(state, x, z)
-        x_next = 0.8 * x + 0.3 * jnp.concatenate([u, v[:, None]], 1)
-        U = alg.cost(cfg, x_next, u, v, 0.76)
-        state, info = alg.update(state, cfg, x, z, u, v, U, x_next, x_next[0, :2])
-        return (state, x_next), info
-
-    (state, _), info = jax.lax.scan(step, (state, x0), None, length=n_steps)
-    return state, info
+    return linear_standin.short_run(name, cfg, key, n_steps)
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -12,6 +12,7 @@ from jax.flatten_util import ravel_pytree
 
 from hpcjax import learn
 from hpcjax.learn import dhdp, networks as nets
+import linear_standin
 
 # ----------------------------------------------------------------------------- the LQ plant
 # s' = A s + B.u (scalar s, all three actions act), stage cost U = Q s'^2 + R |u|^2: the cost
@@ -247,22 +248,7 @@ def test_explore_masks_in_band_phases():
 
 def _short_run(cfg, key, n_steps=15):
     """cmarl on a random linear walker stand-in, the human state moving with the robot's."""
-    alg = learn.get("cmarl")
-    k0, k1 = jax.random.split(key)
-    state = alg.init(k0, cfg)
-    x0 = 0.5 * jax.random.normal(k1, (4, 4))
-
-    def step(carry, _):
-        state, x = carry
-        z = x[0, :2]
-        u, v = alg.act(state, x, z)
-        x_next = 0.8 * x + 0.3 * jnp.concatenate([u, v[:, None]], 1)
-        U = alg.cost(cfg, x, u, v, 0.76)
-        state, info = alg.update(state, cfg, x, z, u, v, U, x_next, x_next[0, :2])
-        return (state, x_next), info
-
-    (state, _), info = jax.lax.scan(step, (state, x0), None, length=n_steps)
-    return state, info
+    return linear_standin.short_run("cmarl", cfg, key, n_steps, cost_of_next=False)
 
 
 def test_vmap_over_learning_rates_matches_separate_runs():

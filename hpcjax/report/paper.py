@@ -404,7 +404,7 @@ def draw_outcomes(ax_conv, ax_succ, runs: dict, steps: int, paper: dict | None =
         if d["mean"] is not None:
             ax_conv.errorbar(i, d["mean"], yerr=[[d["mean"] - d["ci95"][0]], [d["ci95"][1] - d["mean"]]], fmt="o",
                              color="C0", capsize=4)
-        ax_conv.annotate(f"n={conv.size}", (i, 0), xytext=(0, 2), textcoords="offset points", ha="center", fontsize=8)
+        ax_conv.annotate(f"n={conv.size}", (i, 0.98), xycoords=("data", "axes fraction"), ha="center", va="top", fontsize=8)
         s = describe_criterion(rec, "success_rate")
         ax_succ.bar(i, s["mean"], color="C0", alpha=0.6)
         ax_succ.errorbar(i, s["mean"], yerr=[[s["mean"] - s["ci95"][0]], [s["ci95"][1] - s["mean"]]], fmt="none",

@@ -795,16 +795,12 @@ def report_runs(d) -> dict:
     one per group and hyper-parameter point."""
     from hpcjax.train import runner
 
+    from hpcjax.io import read_summary
+
     d = Path(d)
-    sp = d / "summary.json"
-    if not sp.is_file():
-        raise ValueError(f"{d}: no summary.json (is the sweep finished?)")
-    try:
-        summ = json.loads(sp.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{sp}: malformed ({e})") from None
+    summ = read_summary(d, "sweep")
     if not isinstance(summ.get("groups"), dict):
-        raise ValueError(f"{sp}: not a sweep summary (no 'groups')")
+        raise ValueError(f"{d / 'summary.json'}: not a sweep summary (no 'groups')")
     runs = {}
     for gid, g in summ["groups"].items():
         rec = runner.load_records(d / "records" / f"{gid}.npz")
