@@ -151,15 +151,6 @@ def _rows_text(rows) -> str:
     return ", ".join(map(str, rows))
 
 
-def _flat(d, prefix=""):
-    if isinstance(d, dict):
-        out = {}
-        for k, v in d.items():
-            out.update(_flat(v, f"{prefix}.{k}" if prefix else k))
-        return out
-    return {prefix: d}
-
-
 def check_out(out: Path, fingerprint: dict) -> None:
     """Refuse an --out that holds a reproduction of another protocol; record ours otherwise."""
     from hpcjax import io
@@ -171,9 +162,8 @@ def check_out(out: Path, fingerprint: dict) -> None:
             have = json.loads(p.read_text())
         except json.JSONDecodeError as e:
             raise ValueError(f"{p}: malformed ({e}); move it away or choose another --out") from None
-        if have != want:
-            a, b = _flat(have), _flat(want)
-            diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+        diff = io.differing_keys(io.flatten(have), io.flatten(want))
+        if diff:
             raise ValueError(f"{out} holds a reproduction with a different protocol (differing: {', '.join(diff)}); "
                              "choose another --out, or rerun with the original protocol to resume it")
         return

@@ -41,9 +41,8 @@ def run_study(out, cfg, algo, batch, meta: dict, *, chunk: int, checkpoint_every
     cfg_path = out / "config.json"
     want = json.loads(json.dumps(meta))
     if resume and cfg_path.exists():
-        old = json.loads(cfg_path.read_text())
-        if old != want:
-            diff = sorted(k for k in set(old) | set(want) if old.get(k) != want.get(k))
+        diff = io.differing_keys(json.loads(cfg_path.read_text()), want)
+        if diff:
             raise ValueError(f"{cfg_path}: --resume with different settings ({', '.join(diff)}); use the original command")
     else:
         io.atomic_write_json(cfg_path, meta)

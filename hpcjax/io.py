@@ -41,6 +41,22 @@ def atomic_write_json(path, obj) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, allow_nan=True) + "\n")
 
 
+def flatten(table: dict, prefix: str = "") -> dict:
+    """Nested tables as one level of dotted keys ({"a": {"b": 1}} -> {"a.b": 1}); an empty
+    table has no keys."""
+    out = {}
+    for k, v in table.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        out.update(flatten(v, key) if isinstance(v, dict) else {key: v})
+    return out
+
+
+def differing_keys(a: dict, b: dict) -> list[str]:
+    """The sorted keys whose JSON values differ between a and b (missing on one side counts)."""
+    same = lambda k: json.dumps(a.get(k), sort_keys=True) == json.dumps(b.get(k), sort_keys=True)
+    return sorted(k for k in set(a) | set(b) if not same(k))
+
+
 def read_summary(folder, what: str = "run"):
     """A finished run's or sweep's summary.json; ValueError naming the folder if it is missing
     (the run has not finished) or malformed."""

@@ -40,6 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hpcjax.io import differing_keys, flatten
+
 TOP_KEYS = ("name", "algos", "tasks", "seeds", "steps", "chunk", "checkpoint_every", "eval_steps", "config",
             "impedances", "grid")
 IMPEDANCE_KEYS = ("file", "rows")
@@ -220,16 +222,6 @@ def _grid_values(key: str, default, values) -> np.ndarray:
     return arr
 
 
-def _flatten(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def _name_list(data: dict, key: str, check) -> list[str]:
     v = data.get(key)
     if v is None:
@@ -371,7 +363,7 @@ def from_dict(data: dict, base_dir: Path = Path("."), name: str = "sweep") -> Sp
     grid_in = data.get("grid", {})
     if not isinstance(grid_in, dict):
         raise ValueError("sweep: 'grid' must be a table of key = [values]")
-    grid = {k: _grid_values(k, _check_key(cfg, k), v) for k, v in _flatten(grid_in).items()}
+    grid = {k: _grid_values(k, _check_key(cfg, k), v) for k, v in flatten(grid_in).items()}
     nm = data.get("name", name)
     if not isinstance(nm, str) or not nm:
         raise ValueError("sweep: 'name' must be a non-empty string")
@@ -618,11 +610,6 @@ def _layout_done(out: Path, groups, processes: int) -> dict[str, bool]:
     return {g: all((out / "groups" / g / f"shard-{p}.npz").is_file() for p in range(processes)) for g, _, _ in groups}
 
 
-def _diff(old: dict, new: dict) -> list[str]:
-    keys = sorted(set(old) | set(new))
-    return [k for k in keys if json.dumps(old.get(k), sort_keys=True) != json.dumps(new.get(k), sort_keys=True)]
-
-
 def run(spec: Spec, out, *, resume: bool = False, progress: bool = True, devices_per_process: int | None = None) -> dict | None:
     """Run (or resume) a sweep into `out`; every process of a jax.distributed job calls this.
     Returns the summary on process 0 (None on the others, or if it was already finished)."""
@@ -651,7 +638,7 @@ def run(spec: Spec, out, *, resume: bool = False, progress: bool = True, devices
             old = json.loads(meta_path.read_text())
         except json.JSONDecodeError as e:
             raise ValueError(f"{meta_path}: malformed ({e})") from None
-        diff = _diff(old.get("spec", {}), want)
+        diff = differing_keys(old.get("spec", {}), want)
         if diff:
             raise ValueError(f"{meta_path}: --resume with a different sweep ({', '.join(diff)}); use the original file")
     elif out.is_dir() and any(out.iterdir()) and not resume:
