@@ -17,6 +17,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 from jax.flatten_util import ravel_pytree
 
 from hpcjax.learn import dhdp
@@ -89,25 +90,22 @@ def init_networks(key, n_hidden: int, critic_hidden: int, critics: tuple) -> dic
 
 
 ADAM_B1, ADAM_B2, ADAM_EPS = 0.9, 0.999, 1e-8
+_ADAM = optax.scale_by_adam(b1=ADAM_B1, b2=ADAM_B2, eps=ADAM_EPS)  # the step's direction; lr is traced
 
 
 def adam_init(params):
-    """Adam state for one phase's network: first and second moments as flat vectors, step count."""
-    flat = ravel_pytree(params)[0]
-    return {"m": jnp.zeros_like(flat), "v": jnp.zeros_like(flat), "t": jnp.zeros((), jnp.int32)}
+    """Adam state (optax) for one phase's network, over its weights as one flat vector."""
+    return _ADAM.init(ravel_pytree(params)[0])
 
 
 def adam_step(params, grads, opt, lr):
-    """One Adam step (Kingma & Ba, bias-corrected) with learning rate lr (traced). The network is
-    updated as one flat vector: a few fused operations instead of a chain per weight matrix,
-    which keeps the compile time of the learners (inside every trainer program) down."""
+    """One Adam step (optax's bias-corrected scale_by_adam) with learning rate lr (traced). The
+    network is updated as one flat vector: a few fused operations instead of a chain per
+    weight matrix, which keeps the compile time of the learners (inside every trainer
+    program) down."""
     flat, unravel = ravel_pytree(params)
-    g = ravel_pytree(grads)[0]
-    t = opt["t"] + 1
-    m = ADAM_B1 * opt["m"] + (1.0 - ADAM_B1) * g
-    v = ADAM_B2 * opt["v"] + (1.0 - ADAM_B2) * g * g
-    step = lr * (m / (1.0 - ADAM_B1**t)) / (jnp.sqrt(v / (1.0 - ADAM_B2**t)) + ADAM_EPS)
-    return unravel(flat - step), {"m": m, "v": v, "t": t}
+    direction, opt = _ADAM.update(ravel_pytree(grads)[0], opt)
+    return unravel(flat - lr * direction), opt
 
 
 def soft_update(target, online, tau):
