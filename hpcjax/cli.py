@@ -59,8 +59,22 @@ def _simulate(args) -> int:
     return 0
 
 
+class _Version(argparse.Action):
+    """--version: the versions as provenance.version_text() lays them out (one per line)."""
+
+    def __init__(self, option_strings, dest, **kw):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from hpcjax import provenance
+
+        print(provenance.version_text())
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hpcjax", description=__doc__)
+    p.add_argument("--version", action=_Version, help="print the versions of hpcjax and the packages it runs on, and exit")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("simulate", help="one 2.2 s evaluation of an impedance")
@@ -83,11 +97,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from hpcjax import provenance
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.run(args)
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, FileNotFoundError, provenance.MJXVersionError) as e:
         print(f"hpcjax {args.command}: error: {e}", file=sys.stderr)
         return 2
 

@@ -284,8 +284,10 @@ def _reproduce(args) -> int:
     total = time.perf_counter() - t_begin
     from hpcjax.train import runner
 
+    from hpcjax import provenance
+
     runner.write_json(out / "reproduce.json", {
-        "protocol": str(cfg_path), "studies": timing, "studies_s": t_studies, "report_s": t_report, "total_s": total,
+        "protocol": str(cfg_path), "provenance": provenance.record(), "studies": timing, "studies_s": t_studies, "report_s": t_report, "total_s": total,
         "files": [str(f.relative_to(out)) for f in files],
     })
     print("\n" + md)

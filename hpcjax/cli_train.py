@@ -33,7 +33,7 @@ def run_study(out, cfg, algo, batch, meta: dict, *, chunk: int, checkpoint_every
               progress=True, eval_steps: int = 0, label: str = "") -> dict:
     """Train one study into `out` (config.json, checkpoints/, records.npz, summary.json, the
     layout `hpcjax train` and `hpcjax report` share) and return its summary."""
-    from hpcjax import io
+    from hpcjax import io, provenance
     from hpcjax.report import metrics
     from hpcjax.train import runner
 
@@ -41,11 +41,13 @@ def run_study(out, cfg, algo, batch, meta: dict, *, chunk: int, checkpoint_every
     cfg_path = out / "config.json"
     want = json.loads(json.dumps(meta))
     if resume and cfg_path.exists():
-        diff = io.differing_keys(json.loads(cfg_path.read_text()), want)
+        have = json.loads(cfg_path.read_text())
+        have.pop("provenance", None)  # what produced the run is recorded, not compared
+        diff = io.differing_keys(have, want)
         if diff:
             raise ValueError(f"{cfg_path}: --resume with different settings ({', '.join(diff)}); use the original command")
     else:
-        io.atomic_write_json(cfg_path, meta)
+        io.atomic_write_json(cfg_path, {**meta, "provenance": provenance.record()})
     res = runner.run_trials(
         cfg, algo, batch, chunk=chunk, checkpoint_dir=out / "checkpoints", checkpoint_every=checkpoint_every,
         resume=resume, progress=progress, eval_steps=eval_steps, label=label,
@@ -57,6 +59,7 @@ def run_study(out, cfg, algo, batch, meta: dict, *, chunk: int, checkpoint_every
         summ[algo.name]["eval"] = metrics.summary(rec, "eval")
     summ[algo.name]["task"] = meta["task"]
     summ[algo.name]["timing"] = res["timing"]
+    summ[algo.name]["provenance"] = provenance.record()
     runner.write_json(out / "summary.json", summ)
     t = summ[algo.name]["train"]
     print(f"{algo.name} on {meta['task']}: {t['trials']} trials, success {t['success_rate']['mean']:.2f}, "

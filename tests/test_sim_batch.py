@@ -92,11 +92,9 @@ def test_sensor_noise_from_key(walker, sim_cfg):
 
 
 def test_mjx_terms_match_closed_form(walker):
-    from mujoco import mjx
-
     from hpcjax.sim import mjx_terms
 
-    mx = mjx.put_model(model.load_mujoco())
+    mx = mjx_terms.mjx.put_model(model.load_mujoco())
     key = jax.random.PRNGKey(0)
     for i in range(4):
         k1, k2, key = jax.random.split(key, 3)
@@ -114,6 +112,10 @@ def test_mjx_backend_rollout_agrees(walker):
     ta = rollout.simulate(walker, cfg_a, tasks.get("level"), fsic.TARGET)
     tm = jax.jit(lambda i: rollout.simulate(walker, cfg_m, tasks.get("level"), i))(fsic.TARGET)
     np.testing.assert_allclose(np.asarray(tm.q), np.asarray(ta.q), atol=1e-9)
+    # a second program in the same process (another batch shape): nothing MJX-side may hold
+    # a tracer from the first trace
+    tb = jax.jit(jax.vmap(lambda i: rollout.simulate(walker, cfg_m, tasks.get("level"), i)))(np.stack([fsic.TARGET] * 2))
+    np.testing.assert_allclose(np.asarray(tb.q[1]), np.asarray(ta.q), atol=1e-9)
 
 
 def test_hip_spline_matches_opensim(walker):

@@ -72,6 +72,11 @@ def test_records_and_summary_contents(uninterrupted):
         assert 0.0 <= s["success_rate"]["mean"] <= 1.0
     cfg = json.loads((uninterrupted / "config.json").read_text())
     assert cfg["algo"] == "cmarl" and cfg["steps"] == 60
+    from hpcjax import provenance
+
+    for what in (summ["provenance"], cfg["provenance"]):  # what produced the run
+        for dist in ("hpcjax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "optax", "orbax-checkpoint"):
+            assert what["versions"][dist] == provenance.version(dist)
 
 
 def test_finished_run_is_never_overwritten(uninterrupted):

@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hpcjax import provenance
 from hpcjax.io import differing_keys, flatten
 
 TOP_KEYS = ("name", "algos", "tasks", "seeds", "steps", "chunk", "checkpoint_every", "eval_steps", "config",
@@ -656,7 +657,7 @@ def run(spec: Spec, out, *, resume: bool = False, progress: bool = True, devices
     distributed.barrier("hpcjax-sweep-checked")  # no process writes before all have checked
     if pid == 0 and old is None:
         io.atomic_write_json(meta_path, {"spec": want, "layout": layout, "groups": [g for g, _, _ in groups],
-                                         "trials_per_group": len(spec.trials())})
+                                         "trials_per_group": len(spec.trials()), "provenance": provenance.record()})
     trials = spec.trials()
     n_local = _local_count(len(trials), mesh)
     todo = [g for g in groups if not done[g[0]]]
@@ -763,6 +764,7 @@ def merge(out, spec: Spec, layout: dict, compute_s: float | None = None) -> dict
     io.atomic_write_text(out / "results.csv", buf.getvalue())
     if compute_s is not None:
         summary["compute_s"] = compute_s
+    summary["provenance"] = provenance.record()
     runner.write_json(out / "summary.json", summary)
     shutil.rmtree(out / "groups", ignore_errors=True)  # checkpoints and shards: all merged now
     return summary

@@ -7,15 +7,41 @@ order of magnitude cheaper per step, and the tests hold the two together.
 """
 from __future__ import annotations
 
-import jax.numpy as jnp
-from mujoco import mjx
+import contextlib
+import io
 
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from hpcjax import provenance
 from hpcjax.sim import dynamics
 from hpcjax.sim.model import Walker, load_mujoco
 from hpcjax.sim.tasks import Task
 
-FREE = jnp.array([0, 1, 3, 5])  # pelvis_tx, pelvis_ty, knee_l, knee_r
-HIPS = jnp.array([2, 4])
+# MJX's optional GPU backend (warp) prints these two lines on every import when it is absent;
+# the CPU path never uses it, so they are dropped (anything else MJX prints is passed on)
+_WARP_NOISE = ("Failed to import warp:", "Failed to import mujoco_warp:")
+
+
+def _import_mjx():
+    """mujoco.mjx, after checking it belongs to the installed engine (a clear error otherwise)."""
+    problem = provenance.mjx_mismatch(mujoco.__version__, provenance.version("mujoco-mjx"))
+    if problem:
+        raise provenance.MJXVersionError(problem)
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        from mujoco import mjx
+    for line in buf.getvalue().splitlines():
+        if not line.startswith(_WARP_NOISE):
+            print(line)
+    return mjx
+
+
+mjx = _import_mjx()
+
+FREE = np.array([0, 1, 3, 5])  # pelvis_tx, pelvis_ty, knee_l, knee_r
+HIPS = np.array([2, 4])
 
 
 def rigid_terms(mx, q, v, hip):

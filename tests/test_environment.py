@@ -1,0 +1,113 @@
+"""The installed set works together and says what it is: matching MuJoCo/MJX release lines,
+a clear message when they do not match, `hpcjax --version`, provenance in every run's files,
+and an MJX-backed `simulate` that gives the default backend's features."""
+import json
+import re
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hpcjax import cli, provenance
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _pins(text: str) -> dict:
+    """{name: specifier} of the dependencies in pyproject.toml."""
+    deps = tomllib.loads(text)["project"]["dependencies"]
+    out = {}
+    for d in deps:
+        m = re.match(r"([A-Za-z0-9_.-]+)\s*(.*)", d)
+        out[m.group(1).lower()] = m.group(2)
+    return out
+
+
+def _lock() -> dict:
+    lines = (ROOT / "requirements-lock.txt").read_text().splitlines()
+    return dict(re.match(r"([A-Za-z0-9_.-]+)==(\S+)", ln).groups() for ln in lines if re.match(r"[A-Za-z0-9]", ln))
+
+
+def test_mujoco_and_mjx_are_pinned_to_one_release_line():
+    pins = _pins((ROOT / "pyproject.toml").read_text())
+    assert pins["mujoco"] == pins["mujoco-mjx"], "mujoco and mujoco-mjx must share one range"
+    lock = _lock()
+    assert lock["mujoco"] == lock["mujoco-mjx"] == lock["mujoco-core"]
+    assert lock["jax"] == lock["jaxlib"]
+
+
+def test_installed_set_is_the_locked_one_for_the_engine():
+    lock = _lock()
+    for dist in ("jax", "jaxlib", "mujoco", "mujoco-mjx"):
+        assert provenance.version(dist) == lock[dist], f"{dist}: installed {provenance.version(dist)}, lock {lock[dist]}"
+    assert provenance.mjx_mismatch(provenance.version("mujoco"), provenance.version("mujoco-mjx")) is None
+
+
+@pytest.mark.parametrize("engine, mjx, ok", [
+    ("4.1.0", "4.1.0", True), ("4.1.2", "4.1.0", True), ("4.1.0", "3.17.0", False), ("3.3.7", "3.4.0", False),
+    (None, "4.1.0", False), ("4.1.0", None, False),
+])
+def test_mjx_mismatch_names_both_versions_and_the_fix(engine, mjx, ok):
+    msg = provenance.mjx_mismatch(engine, mjx)
+    if ok:
+        assert msg is None
+    else:
+        assert "mujoco-mjx" in msg and "pip install" in msg
+        if engine and mjx:
+            assert engine in msg and mjx in msg
+
+
+def test_mismatched_pair_is_a_clear_cli_error(monkeypatch, capsys):
+    """The check runs when the MJX backend is first used; the CLI prints it, no traceback."""
+    monkeypatch.setattr(provenance, "version", lambda d: "3.17.0" if d == "mujoco-mjx" else "4.1.0")
+    monkeypatch.delitem(sys.modules, "hpcjax.sim.mjx_terms", raising=False)
+    assert cli.main(["simulate", "--backend", "mjx", "--json"]) == 2
+    err = capsys.readouterr().err
+    assert "mujoco 4.1.0 and mujoco-mjx 3.17.0" in err and "Traceback" not in err
+
+
+def test_version_and_module_entry_point():
+    out = subprocess.run([sys.executable, "-m", "hpcjax", "--version"], capture_output=True, text=True, check=True)
+    for dist in ("hpcjax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "optax", "orbax-checkpoint"):
+        assert re.search(rf"^\s*{re.escape(dist)}\s+\d", out.stdout, re.M), f"{dist} missing from --version"
+    h = subprocess.run([sys.executable, "-m", "hpcjax", "--help"], capture_output=True, text=True, check=True)
+    assert "simulate" in h.stdout and "train" in h.stdout
+
+
+def test_mjx_import_prints_no_warp_noise():
+    code = "import hpcjax.sim.mjx_terms"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "warp" not in out.stdout + out.stderr
+
+
+def test_provenance_record():
+    rec = provenance.record()
+    assert rec["versions"]["mujoco-mjx"] == provenance.version("mujoco-mjx")
+    assert rec["versions"]["hpcjax"] == provenance.version("hpcjax")
+    if (ROOT / ".git").exists():
+        assert re.fullmatch(r"[0-9a-f]{40}", rec["git_commit"] or "")
+
+
+def test_simulate_mjx_backend_gives_the_default_features(capsys):
+    """`hpcjax simulate --backend mjx --json` equals the closed-form backend's output."""
+    out = {}
+    for backend in ("analytic", "mjx"):
+        assert cli.main(["simulate", "--impedance", "target", "--backend", backend, "--json"]) == 0
+        out[backend] = json.loads(capsys.readouterr().out)
+    a, m = out["analytic"], out["mjx"]
+    assert a["valid"] and m["valid"]
+    assert a["status"] == m["status"]
+    flat = lambda d, p="": {f"{p}{k}": v for k0, v0 in d.items() for k, v in (flat(v0, f"{k0}.").items()
+                            if isinstance(v0, dict) else [(k0, v0)])}
+    fa, fm = flat(a), flat(m)
+    assert fa.keys() == fm.keys()
+    for k in fa:
+        if isinstance(fa[k], (int, float)) and not isinstance(fa[k], bool):
+            np.testing.assert_allclose(fm[k], fa[k], rtol=0, atol=1e-8, err_msg=k)
+        elif isinstance(fa[k], list):
+            np.testing.assert_allclose(np.asarray(fm[k], float), np.asarray(fa[k], float), rtol=0, atol=1e-8, err_msg=k)
+        else:
+            assert fm[k] == fa[k], k
