@@ -23,7 +23,7 @@ SCHEMA = {
     "trials": {
         "impedances": (str, True), "rows": (str, False), "seeds": (int, True), "seed0": (int, False),
         "steps": (int, True), "chunk": (int, False), "eval_steps": (int, True), "eval_seeds": (int, False),
-        "training_config": (str, False),
+        "training_config": (str, False), "protocol": (str, False),
     },
     "benchmark": {"task": (str, True), "algorithms": (list, True), "reference": (str, False)},
     "reliability": {"algorithm": (str, True), "tasks": (list, True)},
@@ -118,7 +118,15 @@ def load_protocol(path) -> dict:
     table = io.read_impedance_csv(imp_path)
     rows = io.parse_rows(tr.get("rows"), len(table))
     cfg_file = (base / tr["training_config"]).resolve() if "training_config" in tr else None
-    cfg = train_config.load(cfg_file)
+    from hpcjax.train import protocol as protocols
+
+    cfg = train_config.load(cfg_file, base=protocols.config(tr.get("protocol", "authors")))
+    from hpcjax.train import trial as trial_mod
+
+    trial_mod.check_rules(cfg)
+    if cfg.score == "authors" and tr["eval_steps"] < 10:
+        raise ValueError(f"{path}: the protocol reads success from the evaluation pass (score = 'authors'); "
+                         f"[trials].eval_steps must be >= 10, got {tr['eval_steps']}")
     from hpcjax.cli_train import _chunk_for
     from hpcjax.train import runner
 
@@ -223,7 +231,8 @@ def write_report(proto: dict, out: Path) -> tuple[str, list[Path]]:
                      for t in rel["tasks"] if (rel["algorithm"], t) in by and t != bt}
     evals = {s["name"]: (s["algo"], s["task"], paper.first_seeds(recs[s["name"]], proto["eval_seeds"]))
              for s in proto["studies"]}
-    table = paper.build_table(bench, ref, rel_tasks, evals)
+    split = "eval" if proto["cfg"].score == "authors" else "train"  # protocol rule 8
+    table = paper.build_table(bench, ref, rel_tasks, evals, success_split=split)
     md = paper.write_table(out, table, ref, proto)
 
     steps = proto["steps"]
@@ -232,7 +241,8 @@ def write_report(proto: dict, out: Path) -> tuple[str, list[Path]]:
     bench_runs = {label(a): r for a, (_, _, r) in bench.items()}
     f2 = out / "figure2_convergence_success.png"
     paper.figure_outcomes(f2, bench_runs, steps, f"Figure 2: convergence and success on {bt} ground",
-                          paper={label(a): paper.PAPER_TABLE1[a] for a in bench if a in paper.PAPER_TABLE1})
+                          paper={label(a): paper.PAPER_TABLE1[a] for a in bench if a in paper.PAPER_TABLE1},
+                          success_split=split)
     f3 = out / "figure3_training_curves.png"
     paper.figure_curves(f3, bench_runs, "train", f"Figure 3: training on {bt} ground")
     f4 = out / "figure4_evaluation_curves.png"
@@ -244,7 +254,7 @@ def write_report(proto: dict, out: Path) -> tuple[str, list[Path]]:
         a = rel["algorithm"]
         runs = {t: recs[by[(a, t)]] for t in dict.fromkeys([bt, *rel["tasks"]]) if (a, t) in by}
         f5 = out / "figure5_reliability.png"
-        paper.figure_reliability(f5, runs, steps, f"Figure 5: reliability of {label(a)} across tasks")
+        paper.figure_reliability(f5, runs, steps, f"Figure 5: reliability of {label(a)} across tasks", success_split=split)
         files.append(f5)
 
     rec = bench[ref][2]

@@ -73,6 +73,7 @@ def _train(args) -> int:
     from hpcjax.learn import registry
     from hpcjax.sim import tasks
     from hpcjax.train import config as train_config
+    from hpcjax.train import protocol, trial
 
     # everything is checked before anything is compiled
     algo = registry.get(args.algo)
@@ -83,7 +84,8 @@ def _train(args) -> int:
         raise ValueError("--steps must be >= 1")
     table = io.read_impedance_csv(args.impedances)
     rows = io.parse_rows(args.rows, len(table))
-    cfg = train_config.load(args.config).replace(task=task, steps=args.steps)
+    cfg = train_config.load(args.config, base=protocol.config(args.protocol)).replace(task=task, steps=args.steps)
+    trial.check_rules(cfg)
     out = Path(args.out)
     summary_path = out / "summary.json"
     if summary_path.exists():
@@ -168,7 +170,9 @@ def add_commands(sub) -> None:
     t.add_argument("--steps", type=int, default=300)
     t.add_argument("--out", required=True)
     t.add_argument("--resume", action="store_true")
-    t.add_argument("--config", default=None, help="JSON/TOML overrides of the training config")
+    t.add_argument("--protocol", default="authors", choices=["authors", "engine-v1"],
+                   help="learning protocol: the rule switches (hpcjax/train/protocol.py) the config starts from")
+    t.add_argument("--config", default=None, help="JSON/TOML overrides of the training config (over the protocol)")
     t.add_argument("--chunk", type=int, default=25, help="learning steps per jitted chunk")
     t.add_argument("--checkpoint-every", type=int, default=1, help="chunks between checkpoints")
     t.add_argument("--eval-steps", type=int, default=DEFAULT_EVAL_STEPS)

@@ -276,8 +276,10 @@ HORIZON = 100
 
 
 def lq_config(**kw):
+    # the h-term in action units (cost_form engine-v1), so vbar = (LAM - lam_ref) / human_bound
     return learn.LearnConfig(gamma=lqd.GAMMA, value_scale=1.0, R_x=jnp.array([0.0, 0.0, lqd.Q, 0.0]),
-                             R_u=jnp.full(3, lqd.R), R_v=R_V, mu=MU).replace(**kw)
+                             R_u=jnp.full(3, lqd.R), R_v=R_V, mu=MU, cost_form="engine-v1",
+                             human_bound=0.05).replace(**kw)
 
 
 def human_optimum():

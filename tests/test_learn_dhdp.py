@@ -21,6 +21,11 @@ import linear_standin
 # The state sits in the dP slot of x; the other inputs are 0. Starts s0 in [0.5, 1]: the
 # bias-free critic is odd in its input, so the test keeps s on one side of 0 (mostly).
 A, B, Q, R, GAMMA = 0.9, np.array([0.5, 0.3, 0.2]), 1.0, 0.05, 0.95
+# The generic learner of these known-answer tests: tanh networks, the critic on the applied
+# (explored) action and the actors at the state they acted in (protocol engine-v1's learner
+# rules). The authors' rules are pinned by tests/test_protocol.py and test_authors_arithmetic.py.
+ENGINE_V1 = dict(activation="tanh", critic_action="applied", actor_state="previous", cost_form="engine-v1",
+                 human_bound=0.05)
 
 
 def riccati_value():
@@ -103,7 +108,7 @@ def test_lq_plant_approaches_riccati_optimum():
     trial at 0.1: median 1.4x, worst ~6x); the plateau near 1.3x is the bias-free tanh
     critic's approximation error, not a tolerance (1e-4/1e-5 tolerances change little)."""
     alg = learn.get("single")
-    cfg = learn.DHDPConfig(gamma=GAMMA, lr_critic=0.03, lr_robot=0.01)
+    cfg = learn.DHDPConfig(gamma=GAMMA, lr_critic=0.03, lr_robot=0.01, **ENGINE_V1)
     keys = jax.random.split(jax.random.key(0), 4)
     _, costs = jax.jit(jax.vmap(lambda k: lq_train(alg, cfg, k, 2000)))(keys)
     ratio = np.asarray(costs) / riccati_value()  # (seeds, checks + 1, phases)
@@ -166,7 +171,7 @@ def test_gradients_match_finite_differences(use_human):
 
 def test_td_error_definition():
     """eps = U + gamma Q(x', pi_v(z'), pi_u(x')) - Q(x, v, u); terminal drops the bootstrap."""
-    cfg = learn.DHDPConfig(gamma=0.9)
+    cfg = learn.DHDPConfig(gamma=0.9, **ENGINE_V1)
     p, d = _random_phase(jax.random.key(4))
     c, r, h = p["critic"], p["robot"], p["human"]
     q = nets.critic_apply(c, d["x"], d["v"], d["u"])
@@ -294,7 +299,7 @@ def test_registry_rejects_unknown_names():
 
 def test_cmarl_and_single_differ_single_ignores_v():
     cmarl, single = learn.get("cmarl"), learn.get("single")
-    cfg = learn.DHDPConfig()
+    cfg = learn.DHDPConfig(**ENGINE_V1)
     state = cmarl.init(jax.random.key(0), cfg)
     x, z, xn, zn, _ = _batch(jax.random.key(1))
     u, v = cmarl.act(state, x, z)

@@ -13,20 +13,20 @@ import pytest
 
 from hpcjax import cli_reproduce
 from hpcjax.learn import registry
-from hpcjax.report import paper
+from hpcjax.report import metrics, paper
+from hpcjax.train import runner
 
 ROOT = Path(__file__).resolve().parents[1]
 EXP = ROOT / "experiments"
 PAPER_ALGOS = ("cmarl", "single", "coma", "maddpg")
 ALGOS = [a for a in PAPER_ALGOS if a in registry.ALGORITHMS]
-SEEDS, ROWS, STEPS, EVAL_STEPS = 2, 2, 4, 2
+SEEDS, ROWS, STEPS, EVAL_STEPS = 2, 2, 4, 10  # protocol authors reads success from >= 10 evaluation steps
 
 
 def _protocol(tmp, steps=STEPS, algos=None, impedances=None):
     """A tiny protocol: the quick config's shape on 2 seeds x 2 rows, 4 steps, one reliability
     task; a lenient convergence rule (2-step window) so that convergence numbers occur."""
-    train = json.loads((EXP / "paper_level.json").read_text())
-    train.update(conv_window=2, conv_min=1)
+    train = {"conv_window": 2, "conv_min": 1}  # over protocol authors (the default)
     (tmp / "train.json").write_text(json.dumps(train))
     algos = ALGOS if algos is None else algos
     text = f"""
@@ -90,8 +90,11 @@ def test_table1_every_algorithm_and_criterion(done):
             assert np.isfinite([m, lo, hi]).all() and lo <= m <= hi, (a, c, x)
         assert 0.0 <= float(mine["success_rate"]["mean"]) <= 1.0
         conv = mine["convergence_steps"]
-        n_conv = round(float(mine["success_rate"]["mean"]) * SEEDS * ROWS)
+        rec = runner.load_records(out / f"level_{a}" / "records.npz")
+        n_conv = int(metrics.per_trial(rec, "train")["success"].sum())
         assert int(conv["n"]) == n_conv  # over the converged trials only
+        # protocol authors (rule 8): success is read from the evaluation pass
+        assert float(mine["success_rate"]["mean"]) == pytest.approx(metrics.per_trial(rec, "eval")["success"].mean())
         if n_conv:
             assert 1 <= float(conv["mean"]) <= STEPS
         if a in paper.PAPER_TABLE1 and paper.PAPER_TABLE1[a]["stage_cost"]:

@@ -374,3 +374,39 @@ def test_report_reads_a_sweep_folder(single, tmp_path, capsys):
     assert "| single:cmarl-fast learn.lr_critic=0.2,sim.sensor_noise_deg=0.1 | cmarl | fast | 3 (3) |" in out
     for name in ("learning_curves.png", "evaluation_curves.png"):
         assert (tmp_path / name).stat().st_size > 20_000
+
+
+def test_variants_are_groups_with_their_own_programs(tmp_path):
+    """[variants]: static settings (rule switches) as separate groups, each compiled for itself;
+    a variant that changes nothing gives the plain sweep's records bit for bit."""
+    base = dict(SPEC, tasks=["level"], seeds=[0], steps=2, chunk=2, eval_steps=0, grid={})
+    plain = sweep.from_dict(base, ROOT)
+    var = sweep.from_dict(dict(base, variants={"same": {}, "full": {"in_band_rule": "engine-v1"}}), ROOT)
+    assert [g for g, _, _ in var.groups()] == ["same-cmarl-level", "full-cmarl-level"]
+    assert var.cfg_for("full-cmarl-level").in_band_rule == "engine-v1"
+    sweep.run(plain, tmp_path / "a", progress=False)
+    sweep.run(var, tmp_path / "b", progress=False)
+    a = _records(tmp_path / "a", "cmarl-level")
+    same, full = _records(tmp_path / "b", "same-cmarl-level"), _records(tmp_path / "b", "full-cmarl-level")
+    for k in a:
+        if k.startswith("train_"):
+            np.testing.assert_array_equal(same[k], a[k], err_msg=k)
+    assert same["train_band"].any()  # in-band phases act x 0.2 under authors, at full size in the variant
+    assert not np.array_equal(full["train_u"], same["train_u"])
+    head, *rows = (tmp_path / "b" / "results.csv").read_text().splitlines()
+    assert head.startswith("group,variant,algo,task,")
+    assert {r.split(",")[1] for r in rows} == {"same", "full"}
+    summ = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert summ["groups"]["full-cmarl-level"]["variant"] == "full"
+
+
+@pytest.mark.parametrize("variants, message", [
+    ({"x": {"learn": {"nope": 1}}}, "variants.x: config: unknown key learn.'nope'"),
+    ({"x": {"human_model": "arm"}}, "variants.x: human_model = 'arm'"),
+    ({"x": {"steps": 3}}, "variants.x.steps"),
+    ({"a-b": {}}, "variant name 'a-b'"),
+])
+def test_bad_variants_refused_by_name(variants, message):
+    with pytest.raises(ValueError) as e:
+        sweep.from_dict(dict(SPEC, variants=variants), ROOT)
+    assert message in str(e.value)

@@ -18,13 +18,13 @@ class LearnConfig:
     lr_critic: float = 0.1
     lr_robot: float = 0.1
     lr_human: float = 0.1
-    gamma: float = 0.95
+    gamma: float = 0.90  # Agent/dHDP.m (0.95 in other scripts; engine-v1 used 0.95)
     # stage cost U = x^T diag(R_x) x + R_v v^2 + u^T diag(R_u) u + mu h^2 (x: dtau, dlam, dP, dD)
     R_x: jnp.ndarray = struct.field(default_factory=lambda: 25.0 * jnp.array([0.25, 0.25, 1.0, 1.0]))
     R_u: jnp.ndarray = struct.field(default_factory=lambda: 25.0 * 0.01 * jnp.ones(3))
     R_v: float = 25.0 * 0.1
     mu: float = 25.0
-    human_bound: float = 0.05  # m of step length per unit human action
+    human_bound: float = 0.15  # m of step length per unit human action (GameActionBound; engine-v1: 0.05)
     lam_ref: float = 0.75  # m, reference step length lambda_o
     action_bounds: jnp.ndarray = struct.field(default_factory=lambda: jnp.array(ACTION_BOUNDS))
     critic_tol: float = 1e-3  # stop once 0.5 eps^2 < critic_tol
@@ -36,6 +36,13 @@ class LearnConfig:
     # dHDP critic with biases (hidden and output): off in the authors' scripts. Without them the
     # critic is odd in [x; v; u] and cannot fit a cost-to-go that is even around the target.
     critic_bias: bool = struct.field(pytree_node=False, default=False)
+    # ---- rule switches of the learning protocol (hpcjax.train.protocol; static strings) ----
+    cost_form: str = struct.field(pytree_node=False, default="authors")  # the h-term: "authors" | "engine-v1"
+    activation: str = struct.field(pytree_node=False, default="tansig")  # dHDP networks: "tansig" | "tanh"
+    gradients: str = struct.field(pytree_node=False, default="exact")  # "exact" | "authors" (mlp_backward.m)
+    actor_rule: str = struct.field(pytree_node=False, default="paper")  # "paper" (eq. 10) | "published"
+    actor_state: str = struct.field(pytree_node=False, default="new")  # actors descend at: "new" | "previous"
+    critic_action: str = struct.field(pytree_node=False, default="policy")  # "policy" | "applied"
 
     # ---- COMA and MADDPG baselines (hpcjax.learn.coma, hpcjax.learn.maddpg) ----
     # Cost split (hpcjax.learn.marl.cost): the robot's part is the kinematic terms

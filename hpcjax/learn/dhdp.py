@@ -40,44 +40,72 @@ DHDPConfig = LearnConfig  # the dHDP learner reads its fields of the shared Lear
 
 @struct.dataclass
 class DHDPState:
-    """Per-phase networks, each weight with a leading axis of N_PHASES."""
+    """Per-phase networks, each weight with a leading axis of N_PHASES; the nonlinearity they
+    were made with travels with them (static), so acting needs no config."""
 
     critic: dict
     robot: dict
     human: dict
+    activation: str = struct.field(pytree_node=False, default="tanh")
+    gradients: str = struct.field(pytree_node=False, default="exact")
+
+    @property
+    def act_fn(self):
+        return nets.activation(self.activation, self.gradients)
 
 
 # ----------------------------------------------------------------------------- set-up
 
 
-def _fresh(key, n_hidden: int, critic_bias: bool) -> DHDPState:
+def _fresh(key, n_hidden: int, critic_bias: bool, activation: str = "tanh", gradients: str = "exact") -> DHDPState:
     params = nets.init_networks(key, N_PHASES, n_hidden)
     if critic_bias:
         params["critic"] = nets.init_biased_critic(jax.random.fold_in(key, 1), N_PHASES, nets.N_CRITIC_IN, n_hidden)
-    return DHDPState(**params)
+    return DHDPState(**params, activation=activation, gradients=gradients)
 
 
 def init(key, cfg: DHDPConfig = DHDPConfig()) -> DHDPState:
     """Fresh networks for the four phases (independent keys per phase)."""
-    return _fresh(key, cfg.n_hidden, cfg.critic_bias)
+    check_rules(cfg)
+    return _fresh(key, cfg.n_hidden, cfg.critic_bias, cfg.activation, cfg.gradients)
 
 
-def _q(critic, x, v, u):
-    """Q(x, v, u) for one phase, with or without biases (the pytree's structure is static)."""
+RULES = {"activation": nets.ACTIVATIONS, "gradients": nets.GRADIENTS, "actor_rule": ("paper", "published"),
+         "actor_state": ("new", "previous"), "critic_action": ("policy", "applied"),
+         "cost_form": ("authors", "engine-v1")}
+
+
+def check_rules(cfg: DHDPConfig) -> None:
+    """ValueError naming a rule switch (static string field) with an unknown value."""
+    for k, valid in RULES.items():
+        if getattr(cfg, k) not in valid:
+            raise ValueError(f"learn.{k} = {getattr(cfg, k)!r}; valid: {', '.join(valid)}")
+
+
+def _act_fn(cfg: DHDPConfig):
+    return nets.activation(cfg.activation, cfg.gradients)
+
+
+def _q(critic, x, v, u, act=jnp.tanh, linear_input_grad: bool = False):
+    """Q(x, v, u) for one phase, with or without biases (the pytree's structure is static);
+    linear_input_grad: the authors' input gradient (for the actors' loss, bias-free critic)."""
     if "b1" in critic:
         return nets.biased_critic_apply(critic, jnp.concatenate([x, jnp.reshape(v, (nets.N_V,)), u]))
-    return nets.critic_apply(critic, x, v, u)
+    if linear_input_grad:
+        return nets.critic_apply_linear_input_grad(critic, x, v, u, act)
+    return nets.critic_apply(critic, x, v, u, act)
 
 
-def _human_action(human, z, use_human: bool):
+def _human_action(human, z, use_human: bool, act=jnp.tanh):
     """pi_v(z) for one phase, or 0 for the learner without the human (use_human is static)."""
-    return nets.actor_apply(human, z)[0] if use_human else jnp.zeros(())
+    return nets.actor_apply(human, z, act)[0] if use_human else jnp.zeros(())
 
 
 def act(state: DHDPState, x, z, use_human: bool = True):
     """Greedy actions in [-1, 1]: x (4, 4), z (2,) -> u (4, 3), v (4,) (zeros without human)."""
-    u = jax.vmap(nets.actor_apply)(state.robot, x)
-    v = jax.vmap(_human_action, in_axes=(0, None, None))(state.human, z, use_human)
+    f = state.act_fn
+    u = jax.vmap(lambda w, s: nets.actor_apply(w, s, f))(state.robot, x)
+    v = jax.vmap(_human_action, in_axes=(0, None, None, None))(state.human, z, use_human, f)
     return u, v
 
 
@@ -100,14 +128,28 @@ def human_target(cfg: DHDPConfig, lam_intact):
     return jnp.clip((lam_intact - cfg.lam_ref) / cfg.human_bound, -1.0, 1.0)
 
 
+def h_term(cfg: DHDPConfig, v, lam_intact):
+    """The human's deviation h in the cost's mu h^2 term (paper eq. 7: h = v - vbar).
+    cost_form "authors": in metres, mu = lam_i - b_v v - lam_o (MARL_framework.m l.194, the
+    human bound b_v = GameActionBound 0.15 m); "engine-v1": in action units,
+    v - clip((lam_i - lam_o) / b_v, -1, 1)."""
+    if cfg.cost_form == "authors":
+        return lam_intact - cfg.human_bound * v - cfg.lam_ref
+    return v - human_target(cfg, lam_intact)
+
+
+def robot_cost(cfg: DHDPConfig, x, u):
+    """x^T R_x x + u^T R_u u: the stage cost without any human term (what Table 1 scores)."""
+    return jnp.sum(cfg.R_x * x**2, -1) + jnp.sum(cfg.R_u * u**2, -1)
+
+
 def stage_cost(cfg: DHDPConfig, x, u, v, lam_intact, use_human: bool = True):
-    """Paper eq. 7 per phase: x (..., 4), u (..., 3), v (...) in network units -> U (...).
-    Without the human, v and the h-term are dropped (R_v = mu = 0)."""
-    U = jnp.sum(cfg.R_x * x**2, -1) + jnp.sum(cfg.R_u * u**2, -1)
+    """Paper eq. 7 per phase: x (..., 4) the normalised features, u (..., 3), v (...) in network
+    units -> U (...). Without the human, v and the h-term are dropped (R_v = mu = 0)."""
+    U = robot_cost(cfg, x, u)
     if not use_human:
         return U
-    h = v - human_target(cfg, lam_intact)
-    return U + cfg.R_v * v**2 + cfg.mu * h**2
+    return U + cfg.R_v * v**2 + cfg.mu * h_term(cfg, v, lam_intact) ** 2
 
 
 # ----------------------------------------------------------------------------- losses (one phase)
@@ -118,12 +160,13 @@ def td_error(critic, robot, human, cfg: DHDPConfig, x, v, u, U, x_next, z_next,
     """eps = U + gamma Q(x', pi_v(z'), pi_u(x')) - Q(x, v, u) for one phase. The target is a
     constant for differentiation (semi-gradient TD); it is read from target_critic when
     given (update passes the weights on entry), else from critic."""
+    f = _act_fn(cfg)
     tc = critic if target_critic is None else target_critic
-    v_next = _human_action(human, z_next, use_human)
-    q_next = _q(tc, x_next, v_next, nets.actor_apply(robot, x_next))
+    v_next = _human_action(human, z_next, use_human, f)
+    q_next = _q(tc, x_next, v_next, nets.actor_apply(robot, x_next, f), f)
     target = lax.stop_gradient(U + cfg.gamma * (1.0 - terminal) * q_next)
     v = v if use_human else jnp.zeros(())
-    return target - _q(critic, x, v, u)
+    return target - _q(critic, x, v, u, f)
 
 
 def critic_loss(critic, robot, human, cfg, x, v, u, U, x_next, z_next, terminal=False,
@@ -133,10 +176,13 @@ def critic_loss(critic, robot, human, cfg, x, v, u, U, x_next, z_next, terminal=
     return 0.5 * eps**2
 
 
-def actor_loss(robot, human, critic, x, z, use_human: bool = True):
-    """0.5 Q(x, pi_v(z), pi_u(x))^2 for one phase: drives the predicted cost-to-go to 0."""
-    v = _human_action(human, z, use_human)
-    return 0.5 * _q(critic, x, v, nets.actor_apply(robot, x)) ** 2
+def actor_loss(robot, human, critic, x, z, use_human: bool = True, cfg: DHDPConfig | None = None):
+    """0.5 Q(x, pi_v(z), pi_u(x))^2 for one phase: drives the predicted cost-to-go to 0 (paper
+    eq. 10). cfg gives the networks' nonlinearity and gradients (tanh, exact without it)."""
+    f = jnp.tanh if cfg is None else _act_fn(cfg)
+    authors = cfg is not None and cfg.gradients == "authors"
+    v = _human_action(human, z, use_human, f)
+    return 0.5 * _q(critic, x, v, nets.actor_apply(robot, x, f), f, linear_input_grad=authors) ** 2
 
 
 # ----------------------------------------------------------------------------- update
@@ -168,14 +214,27 @@ def _descend(loss_fn, params: tuple, lrs: tuple, tol, max_epochs: int, skip):
 def _update_phase(use_human, max_epochs, cfg, critic, robot, human, x, z, u, v, U, x_next, z_next,
                   skip, terminal):
     """Critic (target read from its weights on entry), then both actors through the new
-    critic; a skipped phase keeps its weights."""
+    critic; a skipped phase keeps its weights.
+
+    cfg.critic_action "policy": the critic's (u, v) are the actors' outputs at (x, z) on entry
+    (the authors' dHDP.m: prevAction = ann.getAction(prevState)); "applied": the u, v given.
+    cfg.actor_state "new": the actors descend at (x', z'), the state they act at next
+    (dHDP.m trains the actor at `state`); "previous": at (x, z).
+    cfg.actor_rule "published": the actors do not learn (the published dHDP.m passes an
+    empty target, so its loop stops at the first epoch); "paper": eq. 10."""
+    f = _act_fn(cfg)
+    if cfg.critic_action == "policy":
+        u = nets.actor_apply(robot, x, f)
+        v = _human_action(human, z, use_human, f)
     on_entry = critic
     (critic,), k_c, e_c = _descend(
         lambda c: critic_loss(c, robot, human, cfg, x, v, u, U, x_next, z_next, terminal, use_human, on_entry),
         (critic,), (cfg.lr_critic,), cfg.critic_tol, max_epochs, skip)
+    xa, za = (x_next, z_next) if cfg.actor_state == "new" else (x, z)
+    frozen = skip | (cfg.actor_rule == "published")
     (robot, human), k_a, e_a = _descend(
-        lambda r, h: actor_loss(r, h, critic, x, z, use_human),
-        (robot, human), (cfg.lr_robot, cfg.lr_human * use_human), cfg.actor_tol, max_epochs, skip)
+        lambda r, h: actor_loss(r, h, critic, xa, za, use_human, cfg),
+        (robot, human), (cfg.lr_robot, cfg.lr_human * use_human), cfg.actor_tol, max_epochs, frozen)
     info = {"critic_epochs": k_c, "actor_epochs": k_a, "critic_error": e_c, "actor_error": e_a}
     return critic, robot, human, info
 
@@ -219,7 +278,7 @@ def update(state: DHDPState, cfg: DHDPConfig, x, z, u, v, U, x_next, z_next, val
                      in_axes=(None, 0, 0, 0, 0, None, 0, 0, 0, 0, None, 0, 0))
     critic, robot, human, info = phase(cfg, state.critic, state.robot, state.human,
                                        x, z, u, v, U, x_next, z_next, ~ok, terminal)
-    new = DHDPState(critic=critic, robot=robot, human=human)
+    new = state.replace(critic=critic, robot=robot, human=human)
     return new, {**info, "skipped": ~ok, "finite": is_finite(new)}
 
 
@@ -236,7 +295,7 @@ def reinit_if_bad(key, state: DHDPState, bad_mask_per_phase=False) -> DHDPState:
     """Fresh networks (from key) for the phases flagged by the caller or whose weights are
     not finite; the other phases keep theirs."""
     n_hidden = state.robot["W1"].shape[-2]
-    fresh = _fresh(key, n_hidden, "b1" in state.critic)
+    fresh = _fresh(key, n_hidden, "b1" in state.critic, state.activation, state.gradients)
     bad = jnp.broadcast_to(jnp.asarray(bad_mask_per_phase, bool), (N_PHASES,)) | ~is_finite(state)
     pick = lambda f, o: jnp.where(bad.reshape((N_PHASES,) + (1,) * (o.ndim - 1)), f, o)
     return jax.tree.map(pick, fresh, state)

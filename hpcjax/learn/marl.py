@@ -31,7 +31,7 @@ def cost_parts(cfg: LearnConfig, x, u, v, lam_intact):
     """The robot's and the human's parts of the shared cost, per phase: x (..., 4), u (..., 3),
     v (...) in network units -> (robot (...), human (...)); robot + human = U."""
     robot = cfg.R_x[2] * x[..., 2] ** 2 + cfg.R_x[3] * x[..., 3] ** 2 + jnp.sum(cfg.R_u * u**2, -1)
-    h = v - dhdp.human_target(cfg, lam_intact)
+    h = dhdp.h_term(cfg, v, lam_intact)
     human = cfg.R_x[0] * x[..., 0] ** 2 + cfg.R_x[1] * x[..., 1] ** 2 + cfg.R_v * v**2 + cfg.mu * h**2
     return robot, human
 

@@ -1,6 +1,6 @@
 """The dHDP networks as plain pytrees (dicts of weight matrices) and pure apply functions.
 
-As in the authors' scripts: two layers, tanh hidden units, no biases, weights uniform in
+As in the authors' scripts: two layers, tanh-shaped units (see `activation`), no biases, weights uniform in
 [-1, 1] (the critic's scaled by 0.1 so its first outputs are small next to the stage cost).
 Each gait phase has its own three networks, drawn independently; `init_networks` stacks
 them on a leading axis (one row per phase) so an update is a vmap over phases.
@@ -24,15 +24,67 @@ N_CRITIC_IN = N_X + N_V + N_U  # critic reads [x; v; u]
 CRITIC_SCALE = 0.1
 
 
-def actor_apply(params: dict, s):
-    """tanh(W2 tanh(W1 s)): an action in [-1, 1] per output."""
-    return jnp.tanh(params["W2"] @ jnp.tanh(params["W1"] @ s))
+# ----------------------------------------------------------------------------- activations
+# The authors' "tansig" (mlp_forward.m) is 2 / (1 + exp(-s/2)) - 1 = tanh(s/4). Their backward
+# pass (mlp_backward.m) differs from the chain rule twice: it uses 1 - f^2 as the derivative
+# (4x the true one), and the gradient it returns for the inputs skips the hidden layer's
+# derivative altogether (nn.BV{1} is recomputed as nn.BV{2} * W{1}' after the loop). The
+# actor's gradient through the critic (bp2ann) is that input gradient. `gradients="authors"`
+# reproduces both (checked against their code run in Octave, tests/test_authors_arithmetic.py);
+# "exact" is the chain rule.
 
 
-def critic_apply(params: dict, x, v, u):
-    """Q(x, v, u) = W2 tanh(W1 [x; v; u]) as a scalar; linear output, so Q is unbounded."""
+def tansig(s):
+    """tanh(s/4): the authors' tansig, differentiated exactly."""
+    return jnp.tanh(0.25 * s)
+
+
+@jax.custom_jvp
+def tansig_authors(s):
+    """tanh(s/4) whose derivative is taken as 1 - f^2, as mlp_backward.m does."""
+    return jnp.tanh(0.25 * s)
+
+
+@tansig_authors.defjvp
+def _tansig_authors_jvp(primals, tangents):
+    (s,), (ds,) = primals, tangents
+    f = jnp.tanh(0.25 * s)
+    return f, (1.0 - f * f) * ds
+
+
+ACTIVATIONS = ("tanh", "tansig")
+GRADIENTS = ("exact", "authors")
+
+
+def activation(kind: str = "tanh", gradients: str = "exact"):
+    """The hidden/output nonlinearity of the dHDP networks (kind and gradients are static)."""
+    if kind not in ACTIVATIONS:
+        raise ValueError(f"unknown activation {kind!r}; valid: {', '.join(ACTIVATIONS)}")
+    if gradients not in GRADIENTS:
+        raise ValueError(f"unknown gradients {gradients!r}; valid: {', '.join(GRADIENTS)}")
+    if kind == "tanh":
+        return jnp.tanh
+    return tansig_authors if gradients == "authors" else tansig
+
+
+def actor_apply(params: dict, s, act=jnp.tanh):
+    """act(W2 act(W1 s)): an action in [-1, 1] per output."""
+    return act(params["W2"] @ act(params["W1"] @ s))
+
+
+def critic_apply(params: dict, x, v, u, act=jnp.tanh):
+    """Q(x, v, u) = W2 act(W1 [x; v; u]) as a scalar; linear output, so Q is unbounded."""
     s = jnp.concatenate([x, jnp.reshape(v, (N_V,)), u])
-    return (params["W2"] @ jnp.tanh(params["W1"] @ s))[0]
+    return (params["W2"] @ act(params["W1"] @ s))[0]
+
+
+def critic_apply_linear_input_grad(params: dict, x, v, u, act=jnp.tanh):
+    """critic_apply's value, with the authors' gradient in the inputs: W2 W1, as if the hidden
+    layer were linear (mlp_backward.m's input gradient; see above). For the actors' loss."""
+    s = jnp.concatenate([x, jnp.reshape(v, (N_V,)), u])
+    linear = (params["W2"] @ (params["W1"] @ s))[0]
+    q = (params["W2"] @ act(params["W1"] @ s))[0]
+    return jax.lax.stop_gradient(q - linear) + linear
 
 
 def shapes(n_hidden: int = 6) -> dict:

@@ -2,13 +2,15 @@
 
 Per trial, over its final window (the last `window` learning steps it was active: up to
 convergence, or the end of training):
-- stage_cost: mean over phases of U / 25, the paper's eq. 7 on normalised errors without the
-  authors' overall factor 25;
+- stage_cost: mean over phases of the recorded score cost / 25 (protocol rule 8: under
+  `authors` the paper's Table 1 cost x^T R_x x + u^T R_u u, without the human terms; under
+  `engine-v1` the learner's own U), without the authors' overall factor 25;
 - peak_error: mean over phases of (dP / failure bound)^2;
 - symmetry: (|SI_stance| + |SI_step|) / 2 with SI = (L - R)/(L + R);
 - convergence_steps: learning steps until every phase was in the success band >= 7 of 10
   (NaN for trials that never converged);
-- success: 1 if the trial converged, else 0; success_rate is its mean;
+- success: training: 1 if the trial converged; evaluation pass: 1 if every phase was in the
+  band in >= 7 of its last 10 steps (the learned policy holds the gait); success_rate is the mean;
 - safety_resets: learning steps with any safety reset.
 Aggregates: mean, std (ddof 1), n and a 95 % t confidence interval of the mean.
 """
@@ -20,6 +22,7 @@ from hpcjax.gait.safety import Bounds
 
 FAIL_PEAK_DEG = np.asarray(Bounds().fail_peak_deg)  # the failure bounds normalise the peak error
 COST_SCALE = 25.0
+CONV_MIN = 7  # of the last 10 steps in the band (TrialConfig.conv_min)
 CRITERIA = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "success_rate")
 
 
@@ -36,7 +39,7 @@ def step_curves(rec: dict, prefix: str = "train") -> dict:
     """(B, steps) per-step stage cost, peak error and symmetry (NaN where not defined)."""
     g = lambda k: np.asarray(rec[f"{prefix}_{k}"], dtype=np.float64)
     valid = rec[f"{prefix}_valid"].astype(bool)
-    stage = _nanmean(g("stage_cost"), -1) / COST_SCALE
+    stage = _nanmean(g("score_cost" if f"{prefix}_score_cost" in rec else "stage_cost"), -1) / COST_SCALE
     peak = np.mean((g("peak_err_deg") / FAIL_PEAK_DEG) ** 2, axis=-1)
     sym = 0.5 * (np.abs(g("stance_si")) + np.abs(g("step_si")))
     nan = lambda a: np.where(valid, a, np.nan)
@@ -62,6 +65,10 @@ def per_trial(rec: dict, prefix: str = "train", window: int = 10) -> dict:
     conv = converged_at(rec, prefix)
     out["convergence_steps"] = np.where(conv >= 0, conv + 1, np.nan).astype(np.float64)
     out["success"] = (conv >= 0).astype(np.float64)
+    if prefix == "eval":  # the evaluation pass never stops early: success = holding the band at its end
+        band = rec["eval_band"] if "eval_band" in rec else rec["eval_status"] == 1
+        held = np.sum(band[:, -window:], axis=1) >= CONV_MIN
+        out["success"] = np.all(held, axis=-1).astype(np.float64)
     out["safety_resets"] = rec[f"{prefix}_reset"].any(axis=-1).sum(axis=1).astype(np.float64)
     return out
 

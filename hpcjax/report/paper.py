@@ -77,19 +77,28 @@ def counts(rec: dict) -> tuple[int, int, int]:
     return len(rec["seeds"]), len(np.unique(rec["seeds"])), len(np.unique(rec["rows"]))
 
 
-def describe_criterion(rec: dict, criterion: str, prefix: str = "train") -> dict:
+def _success(rec: dict, split: str) -> np.ndarray:
+    """(B,) success per trial, read from `split` ("train": converged; "eval": the learned policy
+    held the band at the end of the evaluation pass; protocol rule 8)."""
+    if f"{split}_active" not in rec:
+        raise ValueError(f"success is read from the {split!r} pass, which these records lack "
+                         f"(run an evaluation pass, eval_steps >= 10)")
+    return metrics.per_trial(rec, split)["success"]
+
+
+def describe_criterion(rec: dict, criterion: str, prefix: str = "train", success_split: str | None = None) -> dict:
     """mean, std, n and 95 % CI of one criterion over trials. Convergence steps over the trials
-    that converged; success rate with the Clopper-Pearson exact interval (a proportion)."""
-    t = metrics.per_trial(rec, prefix)
+    that converged; success rate (read from success_split, default `prefix`) with the
+    Clopper-Pearson exact interval (a proportion)."""
     if criterion == "success_rate":
         from scipy import stats
 
-        s = t["success"]
+        s = _success(rec, success_split or prefix)
         n, k = len(s), int(np.sum(s))
         ci = stats.binomtest(k, n).proportion_ci(0.95, method="exact") if n else None
         return {"mean": k / n if n else None, "std": float(np.std(s, ddof=1)) if n > 1 else 0.0, "n": n,
                 "ci95": [ci.low, ci.high] if ci else [None, None]}
-    return metrics.describe(t[criterion])
+    return metrics.describe(metrics.per_trial(rec, prefix)[criterion])
 
 
 # ----------------------------------------------------------------------------- paired tests
@@ -142,7 +151,7 @@ def mcnemar_exact(a, b) -> dict:
             "median_diff": float(np.mean(a) - np.mean(b)) if len(a) else None, "discordant": [n10, n01]}
 
 
-def paired_tests(rec_ref: dict, rec_other: dict, prefix: str = "train") -> dict:
+def paired_tests(rec_ref: dict, rec_other: dict, prefix: str = "train", success_split: str | None = None) -> dict:
     """{criterion: test result} of rec_ref against rec_other over their common (seed, row) trials."""
     ia, ib = pair_index(rec_ref, rec_other)
     ta, tb = metrics.per_trial(rec_ref, prefix), metrics.per_trial(rec_other, prefix)
@@ -154,7 +163,8 @@ def paired_tests(rec_ref: dict, rec_other: dict, prefix: str = "train") -> dict:
     censor = lambda c: np.where(np.isfinite(c), c, steps_a + 1.0)
     out["convergence_steps"] = wilcoxon(censor(ta["convergence_steps"][ia]), censor(tb["convergence_steps"][ib]))
     out["convergence_steps"]["test"] += f" (never converged = {steps_a + 1})"
-    out["success_rate"] = mcnemar_exact(ta["success"][ia], tb["success"][ib])
+    split = success_split or prefix
+    out["success_rate"] = mcnemar_exact(_success(rec_ref, split)[ia], _success(rec_other, split)[ib])
     return out
 
 
@@ -212,17 +222,20 @@ def _paper_cell(algo: str, criterion: str) -> str:
     return f"{m:g}" if s is None else f"{m:g} ± {s:g}"
 
 
-def build_table(benchmark: dict, reference: str, reliability: dict | None = None, evaluation: dict | None = None) -> dict:
+def build_table(benchmark: dict, reference: str, reliability: dict | None = None, evaluation: dict | None = None,
+                success_split: str = "train") -> dict:
     """Rows of Table 1 and its companions.
 
     benchmark: {algorithm: (study name, task, records)} on one task, `reference` among them;
     reliability: {task: (study name, algorithm, records)}; evaluation: {study name: (algorithm,
-    task, records)} already restricted to the evaluation seeds.
+    task, records)} already restricted to the evaluation seeds. success_split: the pass the
+    success rate is read from (protocol rule 8).
     Returns {'rows': [CSV rows], 'tests': {algorithm: {criterion: test}}}."""
     if reference not in benchmark:
         raise ValueError(f"reference algorithm {reference!r} is not among the benchmark studies {sorted(benchmark)}")
     ref_rec = benchmark[reference][2]
-    tests = {a: paired_tests(ref_rec, rec) for a, (_, _, rec) in benchmark.items() if a != reference}
+    tests = {a: paired_tests(ref_rec, rec, success_split=success_split) for a, (_, _, rec) in benchmark.items()
+             if a != reference}
     flat = [(a, c) for a in tests for c in metrics.CRITERIA]
     for (a, c), ph in zip(flat, holm([tests[a][c]["p"] for a, c in flat])):
         tests[a][c]["p_holm"] = ph
@@ -231,7 +244,7 @@ def build_table(benchmark: dict, reference: str, reliability: dict | None = None
     def add(table, study, algo, task, rec, prefix, criteria, paper=False, test=None):
         trials, seeds, n_imp = counts(rec)
         for c in criteria:
-            d = describe_criterion(rec, c, prefix)
+            d = describe_criterion(rec, c, prefix, success_split if prefix == "train" else None)
             pv = PAPER_TABLE1.get(algo, {}).get(c) if paper else None
             t = (test or {}).get(c, {})
             rows.append({
@@ -390,7 +403,8 @@ def draw_curves(axes, runs: dict, prefix: str) -> None:
     axes[0].legend(fontsize=8)
 
 
-def draw_outcomes(ax_conv, ax_succ, runs: dict, steps: int, paper: dict | None = None) -> None:
+def draw_outcomes(ax_conv, ax_succ, runs: dict, steps: int, paper: dict | None = None,
+                  success_split: str = "train") -> None:
     """Convergence steps of the converged trials (points, mean and 95 % t CI) and success rate
     (bar, Clopper-Pearson 95 % CI) per run; the paper's values as open diamonds."""
     names = list(runs)
@@ -405,7 +419,7 @@ def draw_outcomes(ax_conv, ax_succ, runs: dict, steps: int, paper: dict | None =
             ax_conv.errorbar(i, d["mean"], yerr=[[d["mean"] - d["ci95"][0]], [d["ci95"][1] - d["mean"]]], fmt="o",
                              color="C0", capsize=4)
         ax_conv.annotate(f"n={conv.size}", (i, 0.98), xycoords=("data", "axes fraction"), ha="center", va="top", fontsize=8)
-        s = describe_criterion(rec, "success_rate")
+        s = describe_criterion(rec, "success_rate", success_split=success_split)
         ax_succ.bar(i, s["mean"], color="C0", alpha=0.6)
         ax_succ.errorbar(i, s["mean"], yerr=[[s["mean"] - s["ci95"][0]], [s["ci95"][1] - s["mean"]]], fmt="none",
                          color="k", capsize=4)
@@ -421,18 +435,19 @@ def draw_outcomes(ax_conv, ax_succ, runs: dict, steps: int, paper: dict | None =
     ax_conv.set_ylabel("convergence steps (converged trials)")
     top = max([steps] + [p["convergence_steps"][0] for p in (paper or {}).values() if p.get("convergence_steps")])
     ax_conv.set_ylim(0, 1.05 * top)
-    ax_succ.set_ylabel("success rate")
+    ax_succ.set_ylabel("success rate" + (" (evaluation pass)" if success_split == "eval" else " (converged in training)"))
     ax_succ.set_ylim(0, 1.05)
     if paper:
         ax_succ.plot([], [], "D", mfc="none", color="crimson", label="paper")
         ax_succ.legend(fontsize=8)
 
 
-def figure_outcomes(path, runs: dict, steps: int, title: str, paper: dict | None = None) -> None:
+def figure_outcomes(path, runs: dict, steps: int, title: str, paper: dict | None = None,
+                    success_split: str = "train") -> None:
     """Figure 2: convergence steps and success rate per algorithm."""
     plt = _plt()
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
-    draw_outcomes(a, b, runs, steps, paper)
+    draw_outcomes(a, b, runs, steps, paper, success_split)
     fig.suptitle(f"{title}\n{_counts_text(runs)}; {steps} learning steps; error bars: 95 % CI "
                  "(t over converged trials; Clopper–Pearson for success)", fontsize=9)
     save_figure(fig, path, dpi=110)
@@ -448,14 +463,14 @@ def figure_curves(path, runs: dict, prefix: str, title: str) -> None:
     save_figure(fig, path, dpi=110)
 
 
-def figure_reliability(path, runs: dict, steps: int, title: str) -> None:
+def figure_reliability(path, runs: dict, steps: int, title: str, success_split: str = "train") -> None:
     """Figure 5: training curves (top) and convergence / success (bottom) per task."""
     plt = _plt()
     fig = plt.figure(figsize=(14, 8))
     gs = fig.add_gridspec(2, 6)
     top = [fig.add_subplot(gs[0, 2 * i: 2 * i + 2]) for i in range(3)]
     draw_curves(top, runs, "train")
-    draw_outcomes(fig.add_subplot(gs[1, :3]), fig.add_subplot(gs[1, 3:]), runs, steps)
+    draw_outcomes(fig.add_subplot(gs[1, :3]), fig.add_subplot(gs[1, 3:]), runs, steps, success_split=success_split)
     fig.suptitle(f"{title}\n{_counts_text(runs)}; {steps} learning steps; bands: 95 % t CI over seeds; "
                  "error bars: 95 % CI (t / Clopper–Pearson)", fontsize=9)
     save_figure(fig, path, dpi=110)

@@ -43,8 +43,8 @@ import numpy as np
 from hpcjax import provenance
 from hpcjax.io import differing_keys, flatten
 
-TOP_KEYS = ("name", "algos", "tasks", "seeds", "steps", "chunk", "checkpoint_every", "eval_steps", "config",
-            "impedances", "grid")
+TOP_KEYS = ("name", "algos", "tasks", "seeds", "steps", "chunk", "checkpoint_every", "eval_steps", "protocol",
+            "config", "impedances", "grid", "variants")
 IMPEDANCE_KEYS = ("file", "rows")
 DEFAULT_EVAL_STEPS = 50
 METRICS = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "success", "safety_resets")
@@ -73,10 +73,24 @@ class Spec:
     cfg: object  # TrialConfig, steps set
     impedances: list  # [ImpedanceSet]
     grid: dict  # key -> (n_values, *shape) array, in file order
+    # name -> TrialConfig: settings that shape the program (static rule switches, ...), each
+    # variant its own groups and programs; empty: the base config alone
+    variants: dict = dataclasses.field(default_factory=dict)
 
     def groups(self) -> list[tuple[str, str, str]]:
-        """[(group id, algo, task)], algorithm-major (one compiled program serves a run of groups)."""
-        return [(f"{a}-{t}", a, t) for a in self.algos for t in self.tasks]
+        """[(group id, algo, task)], variant- then algorithm-major (one compiled program serves
+        a run of groups); with variants the id starts with the variant's name."""
+        if not self.variants:
+            return [(f"{a}-{t}", a, t) for a in self.algos for t in self.tasks]
+        return [(f"{v}-{a}-{t}", a, t) for v in self.variants for a in self.algos for t in self.tasks]
+
+    def variant_of(self, gid: str) -> str | None:
+        return next((v for v in self.variants if gid.startswith(f"{v}-")), None) if self.variants else None
+
+    def cfg_for(self, gid: str):
+        """The TrialConfig of a group (its variant's, else the base)."""
+        v = self.variant_of(gid)
+        return self.cfg if v is None else self.variants[v]
 
     def points(self) -> list[dict]:
         """The hyper-parameter points (the product of the grid's axes, last key fastest)."""
@@ -109,6 +123,7 @@ class Spec:
             "impedances": [{"file": str(i.file), "rows": [int(r) for r in i.rows]} for i in self.impedances],
             "grid": {k: v.tolist() for k, v in self.grid.items()},
             "config": runner.config_dict(self.cfg),
+            **({"variants": {k: runner.config_dict(c) for k, c in self.variants.items()}} if self.variants else {}),
         }))
 
 
@@ -318,20 +333,20 @@ def _impedances(v, base_dir: Path) -> list[ImpedanceSet]:
     return out
 
 
-def _base_config(v, base_dir: Path):
+def _base_config(v, base_dir: Path, base=None):
     from hpcjax.train import config as train_config
 
     if v is None:
-        return train_config.load(None)
+        return train_config.load(None, base)
     if isinstance(v, str):
         path = Path(v).expanduser()
         data_path = path if path.is_absolute() else base_dir / path
-        cfg = train_config.load(data_path)  # its own checks and messages
+        cfg = train_config.load(data_path, base)  # its own checks and messages
         text = data_path.read_text()
         data = tomllib.loads(text) if data_path.suffix == ".toml" else json.loads(text)
     elif isinstance(v, dict):
         data = v
-        cfg = train_config.from_dict(v)
+        cfg = train_config.from_dict(v, base)
     else:
         raise ValueError(f"sweep: 'config' must be a path or a table of overrides, got {v!r}")
     for k in ("task", "steps"):
@@ -360,7 +375,15 @@ def from_dict(data: dict, base_dir: Path = Path("."), name: str = "sweep") -> Sp
     every = _pos_int(data, "checkpoint_every", 1)
     eval_steps = _pos_int(data, "eval_steps", DEFAULT_EVAL_STEPS, minimum=0)
     impedances = _impedances(data.get("impedances"), base_dir)
-    cfg = _base_config(data.get("config"), base_dir).replace(steps=steps)
+    from hpcjax.train import protocol as protocols
+    from hpcjax.train import trial as trial_mod
+
+    proto = data.get("protocol", "authors")
+    if not isinstance(proto, str):
+        raise ValueError(f"sweep: 'protocol' must be a name ({', '.join(protocols.PROTOCOLS)}), got {proto!r}")
+    cfg = _base_config(data.get("config"), base_dir, protocols.config(proto)).replace(steps=steps)
+    trial_mod.check_rules(cfg)
+    variants = _variants(data.get("variants"), cfg)
     grid_in = data.get("grid", {})
     if not isinstance(grid_in, dict):
         raise ValueError("sweep: 'grid' must be a table of key = [values]")
@@ -368,8 +391,41 @@ def from_dict(data: dict, base_dir: Path = Path("."), name: str = "sweep") -> Sp
     nm = data.get("name", name)
     if not isinstance(nm, str) or not nm:
         raise ValueError("sweep: 'name' must be a non-empty string")
+    for v, vcfg in variants.items():
+        for k in grid:
+            _check_key(vcfg, k)
     return Spec(name=nm, algos=algos, tasks=tasks, seeds=seeds, steps=steps, chunk=chunk, checkpoint_every=every,
-                eval_steps=eval_steps, cfg=cfg, impedances=impedances, grid=grid)
+                eval_steps=eval_steps, cfg=cfg, impedances=impedances, grid=grid, variants=variants)
+
+
+def _variants(v, cfg) -> dict:
+    """[variants] NAME = {dotted key = value, ...}: each a config over the base (static switches
+    too: every variant compiles its own programs). Names must be distinct group-id prefixes."""
+    from hpcjax.train import config as train_config
+    from hpcjax.train import protocol as protocols
+    from hpcjax.train import trial as trial_mod
+
+    if v is None:
+        return {}
+    if not isinstance(v, dict) or not v:
+        raise ValueError("sweep: 'variants' must be a table of NAME = {key = value, ...}")
+    out = {}
+    for name, over in v.items():
+        if not name or not all(c.isalnum() or c in "_." for c in name):
+            raise ValueError(f"sweep: variant name {name!r}: use letters, digits, '_' and '.'")
+        if not isinstance(over, dict):
+            raise ValueError(f"sweep: variants.{name} must be a table of config keys")
+        flat = flatten(over)
+        for k in ("task", "steps"):
+            if k in flat:
+                raise ValueError(f"sweep: variants.{name}.{k}: set by the sweep's own {'tasks' if k == 'task' else 'steps'} key")
+        try:
+            vcfg = train_config.from_dict(protocols.nested(flat), cfg)
+            trial_mod.check_rules(vcfg)
+        except ValueError as e:
+            raise ValueError(f"sweep: variants.{name}: {e}") from None
+        out[name] = vcfg
+    return out
 
 
 def load(path) -> Spec:
@@ -508,7 +564,7 @@ def run_group(spec: Spec, programs: _Programs, algo, task_name: str, trials: Tri
     zeros = jax.jit(lambda: jax.tree.map(lambda s: jax.numpy.zeros((s.shape[0], spec.steps) + s.shape[2:], s.dtype), shapes),
                     out_shardings=programs.sharding)
     records = zeros()
-    fp = runner.fingerprint(spec.cfg, algo, trials.batch(), spec.chunk)
+    fp = runner.fingerprint(spec.cfg_for(directory.name), algo, trials.batch(), spec.chunk)
     fp.update({"task": task_name, "padded_trials": size, "devices": mesh.size, "processes": jax.process_count(),
                "hparams_sha256": _sha(*[trials.hparams[k] for k in sorted(trials.hparams)]),
                "hparams": sorted(trials.hparams)})
@@ -671,14 +727,15 @@ def run(spec: Spec, out, *, resume: bool = False, progress: bool = True, devices
                             done_trials=(len(groups) - len(todo)) * n_local, enabled=progress and pid == 0,
                             label=f"sweep {spec.name}" + (f" (process 0 of {nproc})" if nproc > 1 else ""))
     walker = model.load() if todo else None
-    programs: dict[str, _Programs] = {}
+    programs: dict[tuple, _Programs] = {}
     t0 = time.perf_counter()
     run_id = f"{time.time():.6f}-{os.getpid()}"  # tells which invocation computed a group
     for gid, algo_name, task_name in todo:
         algo = registry.get(algo_name)
-        if algo_name not in programs:
-            programs[algo_name] = _Programs(spec.cfg, algo, walker, spec.chunk, spec.eval_steps, mesh)
-        run_group(spec, programs[algo_name], algo, task_name, trials, mesh, out / "groups" / gid, resume=resume,
+        pk = (spec.variant_of(gid), algo_name)
+        if pk not in programs:
+            programs[pk] = _Programs(spec.cfg_for(gid), algo, walker, spec.chunk, spec.eval_steps, mesh)
+        run_group(spec, programs[pk], algo, task_name, trials, mesh, out / "groups" / gid, resume=resume,
                   progress=bar, run_id=run_id)
     if bar is not None:
         bar.close()
@@ -742,7 +799,8 @@ def merge(out, spec: Spec, layout: dict, compute_s: float | None = None) -> dict
         splits = ["train"] + (["eval"] if has_eval else [])
         per = {s: metrics.per_trial(rec, s) for s in splits}
         for t in range(len(trials)):
-            base = [gid, algo, task, t, int(trials.seeds[t]), trials.files[trials.impedance_set[t]], int(trials.rows[t])]
+            base = [gid] + ([spec.variant_of(gid)] if spec.variants else []) + \
+                [algo, task, t, int(trials.seeds[t]), trials.files[trials.impedance_set[t]], int(trials.rows[t])]
             base += [_fmt_value(trials.hparams[k][t]) for k in keys]
             for s in splits:
                 for m in METRICS:
@@ -756,10 +814,11 @@ def merge(out, spec: Spec, layout: dict, compute_s: float | None = None) -> dict
             for s in splits:
                 entry[s] = metrics.summary(sub, s)
             pts.append(entry)
-        summary["groups"][gid] = {"algo": algo, "task": task, "points": pts, "timing": timing}
+        summary["groups"][gid] = {"algo": algo, "task": task, "points": pts, "timing": timing,
+                                  **({"variant": spec.variant_of(gid)} if spec.variants else {})}
     buf = _io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["group", "algo", "task", "trial", "seed", "impedance_file", "row", *keys, "split", "metric", "value"])
+    w.writerow(["group"] + (["variant"] if spec.variants else []) + ["algo", "task", "trial", "seed", "impedance_file", "row", *keys, "split", "metric", "value"])
     w.writerows(table_rows)
     io.atomic_write_text(out / "results.csv", buf.getvalue())
     if compute_s is not None:

@@ -50,6 +50,7 @@ def _apply(obj, overrides: dict, where: str):
 
 
 def load(path: str | Path | None, base: TrialConfig | None = None) -> TrialConfig:
+    """The config file's keys over `base` (default TrialConfig(), protocol `authors`)."""
     base = base or TrialConfig()
     if path is None:
         return base

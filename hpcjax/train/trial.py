@@ -36,10 +36,31 @@ N_PHASES = 4
 
 @struct.dataclass
 class TrialConfig:
+    """One trial's settings. The defaults are protocol `authors` (hpcjax.train.protocol, which
+    names each rule switch, its source and its engine-v1 value)."""
+
     sim: rollout.SimConfig = rollout.SimConfig()
     learn: LearnConfig = LearnConfig()
     task: Task = Task()
     steps: int = struct.field(pytree_node=False, default=300)
+    protocol: str = struct.field(pytree_node=False, default="authors")  # the preset these rules came from
+    # rule 1: "none": the human's v enters only the cost; "hip_swing": it also scales the
+    # prosthetic hip's swing (the same walker for every algorithm: single's v is 0)
+    human_model: str = struct.field(pytree_node=False, default="none")
+    # rule 2: the symmetry entries of the state: "authors": the indices (L - R)/(L + R);
+    # "engine-v1": stance and step errors over stance_bound / step_bound. Networks read
+    # state_scale times the normalised features; the cost reads them unscaled.
+    state_form: str = struct.field(pytree_node=False, default="authors")
+    state_scale: float = 5.0
+    # rule 4: "authors": in-band phases are not updated, act x in_band_scale and are not
+    # explored; |lam_i - lam_o| > step_band forces every status to 0 (no phase counts as in band)
+    in_band_rule: str = struct.field(pytree_node=False, default="authors")
+    in_band_scale: float = 0.2
+    step_band: float = 0.02  # m
+    update_on_failure: bool = struct.field(pytree_node=False, default=False)  # rule 5
+    # rule 8: "authors": score_cost is U without the human terms and success is read from the
+    # evaluation pass; "engine-v1": score_cost is the learner's own U, success from training
+    score: str = struct.field(pytree_node=False, default="authors")
     conv_window: int = struct.field(pytree_node=False, default=10)
     conv_min: int = 7  # phases in the success band at least this often in the window
     stop_on_convergence: bool = struct.field(pytree_node=False, default=True)
@@ -87,7 +108,10 @@ class Record:
     step_si: jnp.ndarray
     status: jnp.ndarray  # (4,) int32
     phase_cost: jnp.ndarray  # (4,) the authors' smooth per-phase cost
-    stage_cost: jnp.ndarray  # (4,) U of the outcome of the previous action
+    stage_cost: jnp.ndarray  # (4,) U of the outcome of the previous action (the learner's cost)
+    score_cost: jnp.ndarray  # (4,) the cost Table 1 compares (rule 8: without the human terms)
+    band: jnp.ndarray  # (4,) bool: in the success band, as the convergence rule counts it (rule 4)
+    learned: jnp.ndarray  # (4,) bool: the learner updated this phase on this step's transition
     u: jnp.ndarray  # (4, 3) impedance increment applied after this step (impedance units)
     v: jnp.ndarray  # human step-length offset used in this step's evaluation, m
     valid: jnp.ndarray
@@ -97,14 +121,55 @@ class Record:
     active: jnp.ndarray  # False once the trial has converged and stopped learning
 
 
+STATE_FORMS = ("authors", "engine-v1")
+
+
 def observe(cfg: TrialConfig, g: rollout.Gait):
-    """Normalised robot state x (4 phases x [dtau, dlam, dP, dD]) and human state z."""
+    """(f, x, z): the normalised features f (4 phases x [stance symmetry, step symmetry, dP, dD])
+    that the cost reads, and the networks' robot state x = state_scale f and human state
+    z = state_scale [stance symmetry, step symmetry] (rule 2). Invalid gaits keep their NaNs
+    (the learner skips them); a valid gait's non-finite entries read as 0."""
     dp, dd = safety.normalise(cfg.sim.bounds, g.peak_err_deg, g.duration_err)
-    tau = g.stance_err / cfg.stance_bound
-    lam = g.step_err / cfg.step_bound
+    if cfg.state_form == "authors":  # MARL_framework.m l.203-204: [state, STSI, SLSI]
+        tau, lam = g.stance_si, g.step_si
+    else:
+        tau, lam = g.stance_err / cfg.stance_bound, g.step_err / cfg.step_bound
+    f = jnp.stack([jnp.full(4, tau), jnp.full(4, lam), dp, dd], axis=1)
+    f = jnp.where(g.valid, jnp.nan_to_num(f, nan=0.0, posinf=0.0, neginf=0.0), f)
     z = jnp.stack([tau, lam])
-    x = jnp.stack([jnp.full(4, tau), jnp.full(4, lam), dp, dd], axis=1)
-    return x, z
+    return f, cfg.state_scale * f, cfg.state_scale * z
+
+
+def band_status(cfg: TrialConfig, status, lam_intact):
+    """The status the in-band rule acts on (rule 4): "authors" forces every phase to 0 while the
+    intact step length is more than step_band from lambda_o (MARL_framework.m l.246; a failing
+    gait keeps its -1s); "engine-v1" uses the status as it is."""
+    if cfg.in_band_rule == "engine-v1":
+        return status
+    off = (jnp.abs(lam_intact - cfg.learn.lam_ref) > cfg.step_band) & ~jnp.any(status == -1)
+    return jnp.where(off, 0, status)
+
+
+def learn_mask(cfg: TrialConfig, status, usable):
+    """(4,) bool (or the scalar `usable`): which phases the learner updates on this transition.
+    Rule 5: a failing gait (any -1) gives no update unless update_on_failure; rule 4
+    ("authors"): phases in the band (status +1, before the step-length rule) are not updated."""
+    m = usable
+    if not cfg.update_on_failure:
+        m = m & ~jnp.any(status == -1)
+    if cfg.in_band_rule == "authors":
+        m = m & (status != 1)
+    return m
+
+
+def check_rules(cfg: TrialConfig) -> None:
+    """ValueError naming a trial rule switch with an unknown value (checked before compiling)."""
+    valid = {"human_model": ("none", "hip_swing"), "state_form": STATE_FORMS,
+             "in_band_rule": ("authors", "engine-v1"), "score": ("authors", "engine-v1")}
+    for k, ok in valid.items():
+        if getattr(cfg, k) not in ok:
+            raise ValueError(f"{k} = {getattr(cfg, k)!r}; valid: {', '.join(ok)}")
+    dhdp.check_rules(cfg.learn)
 
 
 def clip_impedance(cfg: TrialConfig, imp):
@@ -144,33 +209,41 @@ def all_finite(tree):
 
 
 def human_offset(cfg: TrialConfig, algo: Algorithm, v):
-    """The human's one step-length offset per gait cycle: the phases' human actions averaged."""
+    """The step-length offset (m) the walker's human channel receives: the phases' human
+    actions averaged under human_model "hip_swing", nothing under "none" (rule 1)."""
+    if cfg.human_model == "none":
+        return jnp.zeros(())
     return jnp.mean(v) * cfg.learn.human_bound * algo.uses_human
 
 
 def make_step(cfg: TrialConfig, algo: Algorithm, walker: model.Walker):
+    check_rules(cfg)
     lc = cfg.learn
 
     def step(s: TrialState, _):
         key, k_noise, k_explore, k_reinit = jax.random.split(s.key, 4)
         v_m = human_offset(cfg, algo, s.v)
         g = rollout.evaluate(walker, cfg.sim, cfg.task, s.impedance, v_m, k_noise if cfg.sensor_noise else None)
-        x, z = observe(cfg, g)
-        x = jnp.where(g.valid, jnp.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0), x)
+        f, x, z = observe(cfg, g)
         lam_i = g.intact.step
-        U = algo.cost(lc, x, s.u, s.v, lam_i)  # (4,) or a dict of parts with the shared "total"
+        U = algo.cost(lc, f, s.u, s.v, lam_i)  # (4,) or a dict of parts with the shared "total"
         U_total = U["total"] if isinstance(U, dict) else U
+        score = dhdp.robot_cost(lc, f, s.u) if cfg.score == "authors" else U_total
+        status = g.status
+        band_st = band_status(cfg, status, lam_i)
         active = ~s.done
         learner = s.learner
         reinit = jnp.zeros((), bool)
+        learned = jnp.zeros(4, bool)
         if cfg.learn_enabled:
-            new, info = algo.update(learner, lc, s.x, s.z, s.u, s.v, U, x, z, valid=g.valid & s.have_prev & active)
+            mask = learn_mask(cfg, status, g.valid & s.have_prev & active)
+            new, info = algo.update(learner, lc, s.x, s.z, s.u, s.v, U, x, z, valid=mask)
             learner = jax.tree.map(lambda a, b: jnp.where(active, a, b), new, learner)
             bad_net = ~all_finite(learner)
+            learned = jnp.broadcast_to(mask, (4,))
         else:
             bad_net = jnp.zeros((), bool)
 
-        status = g.status
         failing = status == -1
         fail_streak = jnp.where(failing, s.fail_streak + 1, 0)
         reset_all = ~g.valid | jnp.any(fail_streak >= cfg.reset_all_after)
@@ -188,19 +261,24 @@ def make_step(cfg: TrialConfig, algo: Algorithm, walker: model.Walker):
         fail_streak = jnp.where(reset_all, 0, fail_streak)
 
         u, v = algo.act(learner, x, z)
+        in_band = band_st == 1
+        if cfg.in_band_rule == "authors":  # a smaller action where the phase is in the band
+            u = jnp.where(in_band[:, None], cfg.in_band_scale * u, u)
         u_imp = u * lc.action_bounds
         if cfg.explore:
-            u_imp = dhdp.explore(k_explore, u_imp, lc.action_bounds, status == 1, lc.actuator_noise)
+            u_imp = dhdp.explore(k_explore, u_imp, lc.action_bounds, in_band, lc.actuator_noise)
             # the human explores too (lc.human_noise, network units; 0 in the reference)
             v_noise = lc.human_noise * jax.random.normal(jax.random.fold_in(k_explore, 1), v.shape)
-            v = jnp.clip(v + jnp.where(jnp.all(status == 1), 0.0, v_noise), -1.0, 1.0)
-        # the learner learns from the action applied, noise included (network units)
-        u = jnp.where(lc.action_bounds > 0, u_imp / jnp.where(lc.action_bounds > 0, lc.action_bounds, 1.0), 0.0)
+            v = jnp.clip(v + jnp.where(jnp.all(in_band), 0.0, v_noise), -1.0, 1.0)
+        if lc.critic_action == "applied":  # the learner learns from the action applied, noise included
+            u = jnp.where(lc.action_bounds > 0, u_imp / jnp.where(lc.action_bounds > 0, lc.action_bounds, 1.0), 0.0)
+        # else u stays the policy's (after the in-band scaling): what the cost charges, as the
+        # authors' reward does; the critic re-reads the policy at the previous state itself
         reset12 = jnp.repeat(reset, 3)
         stepped = clip_impedance(cfg, s.impedance + u_imp.reshape(12))
         new_imp = jnp.where(reset12, s.init_impedance, stepped)
 
-        band = jnp.concatenate([s.band_hist[1:], (status == 1)[None]], axis=0)
+        band = jnp.concatenate([s.band_hist[1:], in_band[None]], axis=0)
         count = jnp.sum(band, axis=0)
         conv_now = (s.step + 1 >= cfg.conv_window) & jnp.all(count >= cfg.conv_min)
         converged_at = jnp.where((s.converged_at < 0) & conv_now & active, s.step, s.converged_at)
@@ -218,6 +296,9 @@ def make_step(cfg: TrialConfig, algo: Algorithm, walker: model.Walker):
             status=status,
             phase_cost=g.cost,
             stage_cost=jnp.where(s.have_prev, U_total, jnp.nan),
+            score_cost=jnp.where(s.have_prev, score, jnp.nan),
+            band=in_band,
+            learned=learned & active,
             u=u_imp,
             v=v_m,
             valid=g.valid,
