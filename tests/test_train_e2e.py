@@ -72,6 +72,15 @@ def test_records_and_summary_contents(uninterrupted):
         assert 0.0 <= s["success_rate"]["mean"] <= 1.0
     cfg = json.loads((uninterrupted / "config.json").read_text())
     assert cfg["algo"] == "cmarl" and cfg["steps"] == 60
+    # the default protocol, and every rule switch, are named in the run's config
+    from hpcjax.train import protocol
+
+    assert cfg["config"]["protocol"] == "authors"
+    flat = {f"{a}.{b}" if b else a: v for a, t in cfg["config"].items()
+            for b, v in (t.items() if isinstance(t, dict) else [("", t)])}
+    for rule in protocol.RULES:
+        for k, v in rule.authors.items():
+            assert flat[k] == v, k
     from hpcjax import provenance
 
     for what in (summ["provenance"], cfg["provenance"]):  # what produced the run

@@ -40,7 +40,7 @@ RULES = (
          {"learn.cost_form": "engine-v1", "learn.human_bound": 0.05},
          "engine-v1: h = v − clip((λ_i − λ_o)/0.05) in action units, v bound 0.05 m"),
     Rule(4, "in-band phases (status +1) are not updated, act ×0.2, get no actuator noise; "
-            "|λ_i − λ_o| > 2 cm forces every status to 0",
+            "an intact step length more than 2 cm from λ_o forces every status to 0",
          "MARL_framework.m l.171, l.214-221, l.246, l.256-260; dHDP.m (actor only when status ≠ 1)",
          {"in_band_rule": "authors"}, {"in_band_rule": "engine-v1"},
          "engine-v1: every phase updated and acting at full size; noise off in band"),
@@ -51,7 +51,8 @@ RULES = (
          "dHDP.m update(): prevAction = ann.getAction(prevState); ann.bpUpdateQLearning(cnn, state, …)",
          {"learn.actor_state": "new", "learn.critic_action": "policy"},
          {"learn.actor_state": "previous", "learn.critic_action": "applied"},
-         "engine-v1: actor at the previous state; critic on the applied (explored) action"),
+         "engine-v1: actor at the previous state; critic on the applied (explored) action. Open choice "
+         "(the authors' cMARL class is unpublished): the critic's human action is also the policy's"),
     Rule(7, "networks: tansig = 2/(1+e^(−s/2)) − 1 = tanh(s/4), no biases; γ = 0.90",
          "mlp_forward.m; dHDP.m (gamma = 0.90); ANN.m/CNN.m (100 epochs, lr 0.1, tolerances)",
          {"learn.activation": "tansig", "learn.gamma": 0.90}, {"learn.activation": "tanh", "learn.gamma": 0.95},
