@@ -33,16 +33,20 @@ def _random_inputs(key):
     return x, u, v
 
 
-def test_cost_split_sums_to_the_shared_cost():
-    cfg = learn.LearnConfig()
+@pytest.mark.parametrize("cost_form", ["authors", "engine-v1"])
+def test_cost_split_sums_to_the_shared_cost(cost_form):
+    cfg = learn.LearnConfig(cost_form=cost_form, human_bound=0.15 if cost_form == "authors" else 0.05)
     x, u, v = _random_inputs(jax.random.key(0))
     lam = 0.78
     c = marl.cost(cfg, x, u, v, lam)
     np.testing.assert_array_equal(c["total"], dhdp.stage_cost(cfg, x, u, v, lam, use_human=True))
     np.testing.assert_allclose(c["robot"] + c["human"], c["total"], rtol=1e-13)
-    vbar = (lam - cfg.lam_ref) / cfg.human_bound
+    if cost_form == "authors":  # mu = lam_i - 0.15 v - lam_o, in metres
+        h = lam - 0.15 * v - cfg.lam_ref
+    else:  # v - vbar in action units
+        h = v - (lam - cfg.lam_ref) / cfg.human_bound
     robot = 25.0 * (x[:, 2] ** 2 + x[:, 3] ** 2) + 0.25 * jnp.sum(u**2, -1)
-    human = 6.25 * (x[:, 0] ** 2 + x[:, 1] ** 2) + 2.5 * v**2 + 25.0 * (v - vbar) ** 2
+    human = 6.25 * (x[:, 0] ** 2 + x[:, 1] ** 2) + 2.5 * v**2 + 25.0 * h**2
     np.testing.assert_allclose(c["robot"], robot, rtol=1e-13)
     np.testing.assert_allclose(c["human"], human, rtol=1e-13)
     # cost_mix adds a share of the other agent's part; 1 gives both the shared cost
