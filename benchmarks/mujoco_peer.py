@@ -2,7 +2,7 @@
 NumPy / plain Python, one process per core.
 
 Same MJCF, same 0.5 ms physics step (2 `mj_step` per 1 ms control tick), same 2.2 s, same
-FS-IC rules and impedance layout as `hpcjax.sim.rollout`. MuJoCo's soft contact, joint range
+FS-IC rules and impedance layout as `hpcjax.env.rollout`. MuJoCo's soft contact, joint range
 and hip position servos stand in for our Hunt-Crossley contact, CoordinateLimitForce and
 exactly prescribed hips, so the gait is not the same; this module exists to measure
 throughput, not fidelity.

@@ -92,7 +92,8 @@ def jax_bench(batches, repeats: int, devices: int = 1) -> dict:
     import numpy as np
 
     import hpcjax  # noqa: F401  (float64, cache settings)
-    from hpcjax.sim import model, rollout, tasks
+    from hpcjax.env import rollout
+    from hpcjax.sim import model, tasks
 
     w = model.load()
     cfg = rollout.SimConfig()

@@ -6,7 +6,7 @@ the same trials run one at a time with batch 1 (as the paper's authors ran their
 
 What is measured, in this order and never concurrently:
   1. Per batch size B on 1 device: the learning chunk `trial.make_chunk(cfg, algo, walker, length)`
-     under `jax.jit(jax.vmap(...))`, exactly as `runner.run_trials` runs it, on B trials
+     under `jax.jit(jax.vmap(...))`, as the engine (hpcjax.run.engine) runs it, on B trials
      (seed b // 8, row b % 8 of experiments/quick_impedances.csv for trial b). A fresh function
      per B: `compile_s` is trace + lower + XLA compile (`.lower(state).compile()`), cold unless
      --cache; `first_call_s` is compile plus the first execution; then `repeats` more executions,
@@ -58,11 +58,10 @@ def trial_layout(n: int):
     import numpy as np
 
     from hpcjax import io
-    from hpcjax.train import runner
+    from hpcjax.run.spec import batch
 
     table = io.read_impedance_csv(IMPEDANCES)
-    grid = runner.Batch.grid(range(-(-n // len(table))), table)
-    return runner.Batch(seeds=grid.seeds[:n], rows=grid.rows[:n], inits=np.ascontiguousarray(grid.inits[:n]))
+    return batch(range(-(-n // len(table))), table).select(np.arange(n))
 
 
 def _describe(dev) -> str:

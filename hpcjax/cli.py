@@ -28,7 +28,8 @@ def _simulate(args) -> int:
 
     from hpcjax.control import fsic
     from hpcjax.report import gait as gait_report
-    from hpcjax.sim import model, rollout
+    from hpcjax.env import rollout
+    from hpcjax.sim import model
 
     w = model.load()
     cfg = rollout.SimConfig(substeps=args.substeps, backend=args.backend)

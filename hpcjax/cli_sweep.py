@@ -1,5 +1,5 @@
 """Sub-command `hpcjax sweep`: a grid of trials from a TOML file, on every local device and,
-with jax.distributed, over several processes or hosts (see hpcjax.scale.sweep)."""
+with jax.distributed, over several processes or hosts (hpcjax.run: the sweep's Spec, the one engine and the sweep layout of its store)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -11,25 +11,27 @@ def _sweep(args) -> int:
     info = distributed.resolve(args.coordinator, args.num_processes, args.process_id)
     distributed.initialize(info)  # before anything else touches a JAX backend
 
-    from hpcjax.scale import sweep
+    from hpcjax import run
+    from hpcjax.run import results
+    from hpcjax.run import spec as specs
 
-    spec = sweep.load(args.config)  # every check, nothing compiled yet
+    spec = specs.for_sweep(args.config)  # every check, nothing compiled yet
     if args.devices_per_process is not None and args.devices_per_process < 1:
         raise ValueError("--devices-per-process must be >= 1")
     trials = spec.trials()
-    groups = spec.groups()
+    groups = spec.groups
     if args.dry_run:
         print(f"{spec.name}: {len(groups)} group(s) x {len(trials)} trials "
               f"({len(spec.points())} hyper-parameter point(s) x {len(spec.seeds)} seed(s) x "
               f"{sum(len(i.rows) for i in spec.impedances)} initial impedance(s)), {spec.steps} steps + "
               f"{spec.eval_steps} evaluation steps each")
-        for gid, _, _ in groups:
-            print(f"  {gid}")
+        for g in groups:
+            print(f"  {g.id}")
         for k, v in spec.grid.items():
-            print(f"  grid {k}: {[sweep._fmt_value(x) for x in v]}")
+            print(f"  grid {k}: {[results._fmt_value(x) for x in v]}")
         return 0
-    summ = sweep.run(spec, args.out, resume=args.resume, progress=not args.quiet,
-                     devices_per_process=args.devices_per_process)
+    summ = run.execute(spec, args.out, resume=args.resume, progress=not args.quiet,
+                       devices_per_process=args.devices_per_process)
     out = Path(args.out)
     if summ is None:
         if (out / "summary.json").exists() and info.process_id == 0:

@@ -41,6 +41,18 @@ def atomic_write_json(path, obj) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, allow_nan=True) + "\n")
 
 
+def sha256(*arrays) -> str:
+    """One digest of arrays' dtypes, shapes and bytes (a trial layout, a grid, a checkpoint leaf)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(memoryview(a.reshape(-1).view(np.uint8)) if a.size else b"")
+    return h.hexdigest()
+
+
 def flatten(table: dict, prefix: str = "") -> dict:
     """Nested tables as one level of dotted keys ({"a": {"b": 1}} -> {"a.b": 1}); an empty
     table has no keys."""

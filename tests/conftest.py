@@ -9,7 +9,8 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import hpcjax  # noqa: E402,F401  (float64, compilation cache)
-from hpcjax.sim import model, rollout, tasks  # noqa: E402
+from hpcjax.env import rollout  # noqa: E402
+from hpcjax.sim import model, tasks  # noqa: E402
 
 
 @pytest.fixture(scope="session")

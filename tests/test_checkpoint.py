@@ -1,4 +1,4 @@
-"""hpcjax.train.checkpoint: bit-exact round trip, retention, corruption fallback,
+"""hpcjax.run.checkpoint: bit-exact round trip, retention, corruption fallback,
 fingerprint refusal, SIGKILL during save, empty directory."""
 import os
 import random
@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hpcjax.train.checkpoint import Checkpointer, CheckpointError, CorruptCheckpointWarning
+from hpcjax.run.checkpoint import Checkpointer, CheckpointError, CorruptCheckpointWarning
 
 FP = {"algo": "es", "config": {"lr": 0.125, "sigma": [0.1, 0.2], "nested": {"n": 3}}, "trials": 8}
 
@@ -230,7 +230,7 @@ CHILD = textwrap.dedent(
     import sys, time
     import jax, jax.numpy as jnp, numpy as np
     import hpcjax  # float64
-    from hpcjax.train.checkpoint import Checkpointer
+    from hpcjax.run.checkpoint import Checkpointer
 
     N = 2_000_000  # 16 MB of float64 + 8 MB int32 + 2 MB bool per checkpoint
 

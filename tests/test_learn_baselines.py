@@ -14,7 +14,8 @@ from jax.flatten_util import ravel_pytree
 
 import test_learn_dhdp as lqd  # the LQ plant and its Riccati optimum (module import: its tests are not re-collected)
 from hpcjax import learn
-from hpcjax.learn import coma, dhdp, maddpg, marl
+from hpcjax.env import cost as env_cost
+from hpcjax.learn import coma, maddpg, marl
 from hpcjax.learn import networks as nets
 from hpcjax.learn import registry
 import linear_standin
@@ -38,8 +39,8 @@ def test_cost_split_sums_to_the_shared_cost(cost_form):
     cfg = learn.LearnConfig(cost_form=cost_form, human_bound=0.15 if cost_form == "authors" else 0.05)
     x, u, v = _random_inputs(jax.random.key(0))
     lam = 0.78
-    c = marl.cost(cfg, x, u, v, lam)
-    np.testing.assert_array_equal(c["total"], dhdp.stage_cost(cfg, x, u, v, lam, use_human=True))
+    c = env_cost.split_cost(cfg, x, u, v, lam)
+    np.testing.assert_array_equal(c["total"], env_cost.stage_cost(cfg, x, u, v, lam, use_human=True))
     np.testing.assert_allclose(c["robot"] + c["human"], c["total"], rtol=1e-13)
     if cost_form == "authors":  # mu = lam_i - 0.15 v - lam_o, in metres
         h = lam - 0.15 * v - cfg.lam_ref
@@ -50,10 +51,10 @@ def test_cost_split_sums_to_the_shared_cost(cost_form):
     np.testing.assert_allclose(c["robot"], robot, rtol=1e-13)
     np.testing.assert_allclose(c["human"], human, rtol=1e-13)
     # cost_mix adds a share of the other agent's part; 1 gives both the shared cost
-    half = marl.cost(cfg.replace(cost_mix=0.5), x, u, v, lam)
+    half = env_cost.split_cost(cfg.replace(cost_mix=0.5), x, u, v, lam)
     np.testing.assert_allclose(half["robot"], robot + 0.5 * human, rtol=1e-13)
     np.testing.assert_allclose(half["human"], human + 0.5 * robot, rtol=1e-13)
-    one = marl.cost(cfg.replace(cost_mix=1.0), x, u, v, lam)
+    one = env_cost.split_cost(cfg.replace(cost_mix=1.0), x, u, v, lam)
     np.testing.assert_allclose(one["robot"], c["total"], rtol=1e-13)
     np.testing.assert_allclose(one["human"], c["total"], rtol=1e-13)
     for name in NAMES:
@@ -70,9 +71,9 @@ def test_bad_sizes_are_refused_by_name():
     with pytest.raises(ValueError, match=r"maddpg_batch = 0 .*maddpg_steps = 0"):
         maddpg.init(jax.random.key(0), learn.LearnConfig(maddpg_batch=0, maddpg_steps=0))
     # and the config files reach the new fields
-    from hpcjax.train import config as train_config
+    from hpcjax.run.spec import config_from_dict
 
-    cfg = train_config.from_dict({"learn": {"cost_mix": 0.25, "maddpg_batch": 8, "coma_sigma": 0.1}})
+    cfg = config_from_dict({"learn": {"cost_mix": 0.25, "maddpg_batch": 8, "coma_sigma": 0.1}})
     assert cfg.learn.cost_mix == 0.25 and cfg.learn.maddpg_batch == 8 and cfg.learn.coma_sigma == 0.1
 
 
@@ -133,7 +134,7 @@ def test_maddpg_networks_and_buffer():
     for i in range(5):
         x, z, xn, zn = _batch(jax.random.key(10 + i))
         u, v = maddpg.act(state, x, z)
-        U = maddpg.cost(cfg, xn, u, v, 0.77)
+        U = env_cost.split_cost(cfg, xn, u, v, 0.77)
         old = state
         state, info = update(state, cfg, x, z, u, v, U, xn, zn)
         given.append({"x": x, "z": jnp.broadcast_to(z, (4, 2)), "u": u, "v": v, "c_robot": U["robot"],
@@ -267,7 +268,7 @@ def test_vmap_over_seeds_matches_separate_runs(name):
 
 # ----------------------------------------------------------------------------- known answer (LQ)
 # The dHDP test's plant (s' = A s + B.u in the dP slot of x, cost Q s'^2 + R |u|^2, Riccati
-# optimum p s^2) with the human acting too: the split cost of `marl.cost` with R_x = (0, 0,
+# optimum p s^2) with the human acting too: the split cost of `env_cost.split_cost` with R_x = (0, 0,
 # Q, 0), R_u = R, R_v, mu, and a constant human state z (the human's optimum does not depend
 # on s): the robot part is the LQ cost, the human part R_v v^2 + mu (v - vbar)^2 is least at
 # v* = mu vbar / (R_v + mu). Both agents explore with N(0, 0.3) noise, clipped to [-1, 1].
@@ -386,14 +387,16 @@ def test_short_walker_run_through_the_runner(name, walker):
     """2 trials x 4 learning steps on the walker with the unchanged trainer: finite records
     and learner state, the shared cost recorded, and the learner trained where it could."""
     from hpcjax.io import read_impedance_csv
-    from hpcjax.train import runner, trial
+    from hpcjax.run import engine
+    from hpcjax.run.spec import batch as make_batch
+    from hpcjax.train import trial
 
     alg = learn.get(name)
     imps = read_impedance_csv(ROOT / "experiments" / "quick_impedances.csv")[:2]
-    batch = runner.Batch.grid([0], imps)
+    batch = make_batch([0], imps)
     cfg = trial.TrialConfig(steps=4)
-    out = runner.run_trials(cfg, alg, batch, chunk=4, progress=False, walker=walker)
-    rec, state = out["records"], out["state"]
+    out = engine.train(cfg, alg, batch, chunk=4, walker=walker)
+    rec, state = out.records, out.state
     assert rec.stage_cost.shape == (2, 4, 4) and rec.impedance.shape == (2, 4, 12)
     assert np.isfinite(rec.impedance).all() and np.isfinite(rec.u).all() and np.isfinite(rec.v).all()
     assert np.isnan(rec.stage_cost[:, 0]).all()  # no transition before the first step

@@ -11,6 +11,7 @@ import scipy.linalg as sla
 from jax.flatten_util import ravel_pytree
 
 from hpcjax import learn
+from hpcjax.env import action as env_action, cost as env_cost
 from hpcjax.learn import dhdp, networks as nets
 import linear_standin
 
@@ -241,7 +242,7 @@ def test_explore_masks_in_band_phases():
     cfg = learn.DHDPConfig()
     u = jnp.zeros((4, 3))
     in_band = jnp.array([True, False, True, False])
-    noisy = jax.vmap(lambda k: learn.explore(k, u, cfg.action_bounds, in_band, cfg.actuator_noise))(
+    noisy = jax.vmap(lambda k: env_action.explore(k, u, cfg.action_bounds, in_band, cfg.actuator_noise))(
         jax.random.split(jax.random.key(0), 4000))
     assert bool(jnp.all(noisy[:, in_band] == 0.0))
     std = np.asarray(jnp.std(noisy, axis=0))[~np.asarray(in_band)]
@@ -315,7 +316,7 @@ def test_cmarl_and_single_differ_single_ignores_v():
     np.testing.assert_allclose(single.cost(cfg, x, u, v, lam_i), base, rtol=1e-14)
     np.testing.assert_allclose(cmarl.cost(cfg, x, u, v, lam_i),
                                base + cfg.R_v * v**2 + cfg.mu * (v - vbar) ** 2, rtol=1e-14)
-    np.testing.assert_allclose(learn.human_target(cfg, 1.0), 1.0)  # clipped
+    np.testing.assert_allclose(env_cost.human_target(cfg, 1.0), 1.0)  # clipped
 
     U = cmarl.cost(cfg, x, u, v, lam_i)
     upd_c, upd_s = jax.jit(cmarl.update), jax.jit(single.update)

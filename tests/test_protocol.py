@@ -6,11 +6,13 @@ import numpy as np
 import pytest
 
 from hpcjax.control import fsic
-from hpcjax.learn import dhdp, registry
+from hpcjax.learn import registry
 from hpcjax.report import metrics
-from hpcjax.sim import rollout, tasks
-from hpcjax.train import protocol, runner, trial
-from hpcjax.train.config import from_dict
+from hpcjax.env import cost as env_cost, rollout
+from hpcjax.sim import tasks
+from hpcjax.run.spec import config_from_dict as from_dict
+from hpcjax.run.store import config_dict
+from hpcjax.train import protocol, trial
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +24,7 @@ def target_gait(walker):
 def _flat(cfg):
     from hpcjax import io
 
-    return io.flatten(runner.config_dict(cfg))
+    return io.flatten(config_dict(cfg))
 
 
 def test_authors_is_the_default_and_names_every_switch():
@@ -71,7 +73,7 @@ def test_rule2_3_one_cm_of_step_asymmetry_costs_what_the_authors_charge(target_g
     g1 = g0.replace(step_err=jnp.asarray(lam_p - lam_i), step_si=jnp.asarray((lam_i - lam_p) / (lam_i + lam_p)))
     for name, expect in (("authors", 25 * 0.25 * (0.01 / 1.51) ** 2), ("engine-v1", 25 * 0.25 * 0.2**2)):
         cfg = protocol.config(name)
-        cost = lambda g: dhdp.stage_cost(cfg.learn, trial.observe(cfg, g)[0], jnp.zeros((4, 3)), jnp.zeros(4),
+        cost = lambda g: env_cost.stage_cost(cfg.learn, trial.observe(cfg, g)[0], jnp.zeros((4, 3)), jnp.zeros(4),
                                          lam_i, use_human=False)
         np.testing.assert_allclose(cost(g1) - cost(g0), expect, rtol=1e-12)
         f, x, z = trial.observe(cfg, g1)
@@ -85,9 +87,9 @@ def test_rule3_the_human_terms_in_metres():
     lc = trial.TrialConfig().learn
     f, u = jnp.zeros((4, 4)), jnp.zeros((4, 3))
     v = jnp.array([0.0, 0.2, -0.4, 1.0])
-    U = dhdp.stage_cost(lc, f, u, v, 0.76)
+    U = env_cost.stage_cost(lc, f, u, v, 0.76)
     np.testing.assert_allclose(U, 25 * (0.1 * v**2 + (0.76 - 0.15 * v - 0.75) ** 2), rtol=1e-12)
-    np.testing.assert_array_equal(dhdp.stage_cost(lc, f, u, v, 0.76, use_human=False), 0.0)  # wout/human
+    np.testing.assert_array_equal(env_cost.stage_cost(lc, f, u, v, 0.76, use_human=False), 0.0)  # wout/human
 
 
 def test_rule4_5_which_phases_learn():

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hpcjax import cli_reproduce
 from hpcjax.learn import registry
 from hpcjax.report import metrics, paper
-from hpcjax.train import runner
+from hpcjax.run import store
+from hpcjax.run import spec as specs
 
 ROOT = Path(__file__).resolve().parents[1]
 EXP = ROOT / "experiments"
@@ -90,7 +90,7 @@ def test_table1_every_algorithm_and_criterion(done):
             assert np.isfinite([m, lo, hi]).all() and lo <= m <= hi, (a, c, x)
         assert 0.0 <= float(mine["success_rate"]["mean"]) <= 1.0
         conv = mine["convergence_steps"]
-        rec = runner.load_records(out / f"level_{a}" / "records.npz")
+        rec = store.load_records(out / f"level_{a}" / "records.npz")
         n_conv = int(metrics.per_trial(rec, "train")["success"].sum())
         assert int(conv["n"]) == n_conv  # over the converged trials only
         # protocol authors (rule 8): success is read from the evaluation pass
@@ -192,7 +192,7 @@ def test_bad_protocols_are_refused_by_name(tmp_path, edit, message):
     p = _protocol(tmp_path)
     p.write_text(edit(p.read_text()))
     with pytest.raises(ValueError, match=None) as e:
-        cli_reproduce.load_protocol(p)
+        specs.for_protocol(p)
     assert message in str(e.value)
 
 
@@ -207,11 +207,11 @@ def test_shipped_protocols():
     missing = [a for a in PAPER_ALGOS if a not in registry.ALGORITHMS]
     if missing:
         pytest.skip(f"algorithms not registered yet: {missing}")
-    p = cli_reproduce.load_protocol(EXP / "reproduce.toml")
-    assert len(p["studies"]) == 6 and len(p["seeds"]) * len(p["rows"]) == 160
-    assert "initial_impedances_pm10.csv" in str(p["impedances"])
-    q = cli_reproduce.load_protocol(EXP / "reproduce_quick.toml")
-    assert [s["name"] for s in q["studies"]] == p["fingerprint"]["studies"]
+    p = specs.for_protocol(EXP / "reproduce.toml")
+    assert len(p.groups) == 6 and len(p.seeds) * len(p.impedances[0].rows) == 160
+    assert "initial_impedances_pm10.csv" in str(p.impedances[0].file)
+    q = specs.for_protocol(EXP / "reproduce_quick.toml")
+    assert [g.id for g in q.groups] == p.fingerprint["studies"]
 
 
 # ----------------------------------------------------------------------------- statistics

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from hpcjax.control import fsic
-from hpcjax.sim import dynamics, model, rollout, tasks
+from hpcjax.env import rollout
+from hpcjax.sim import dynamics, model, tasks
 
 
 def test_batch_of_256_compiles_once_and_matches_unbatched(walker, sim_cfg):

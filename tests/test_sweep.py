@@ -18,7 +18,10 @@ import pytest
 
 import reference as ref
 from hpcjax import cli
-from hpcjax.scale import distributed, sweep
+from hpcjax import run
+from hpcjax.run import engine, results
+from hpcjax.run import spec as specs
+from hpcjax.scale import distributed
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "experiments" / "quick_impedances.csv"
@@ -147,7 +150,7 @@ def _bad(spec, **change):
     ({"config": {"task": {"slope": 0.1}}}, "config key 'task'"),
 ])
 def test_bad_grid_refused_before_compiling(tmp_path, monkeypatch, capsys, change, message):
-    monkeypatch.setattr(sweep, "run", lambda *a, **k: pytest.fail("sweep.run reached with a bad spec"))
+    monkeypatch.setattr(run, "execute", lambda *a, **k: pytest.fail("run.execute reached with a bad spec"))
     path = write_toml(tmp_path / "bad.toml", _bad(SPEC, **change))
     rc = cli.main(["sweep", "--config", str(path), "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err
@@ -166,7 +169,7 @@ def test_dry_run_prints_the_plan(tmp_path, capsys, spec_files):
 
 
 def test_trial_layout_over_sets_points_seeds():
-    spec = sweep.from_dict({**SPEC, "seeds": {"first": 5, "count": 2},
+    spec = specs.for_sweep({**SPEC, "seeds": {"first": 5, "count": 2},
                             "impedances": [{"file": str(QUICK), "rows": "1:3"}, {"file": str(PM10), "rows": [7]}],
                             "grid": {"learn": {"gamma": [0.9, 0.95]}, "learn.R_x": [[1.0, 2.0, 3.0, 4.0]]}})
     t = spec.trials()
@@ -174,7 +177,7 @@ def test_trial_layout_over_sets_points_seeds():
     assert t.point.tolist() == [0] * 6 + [1] * 6
     assert t.seeds.tolist() == ([5] * 3 + [6] * 3) * 2
     assert t.rows.tolist() == [1, 2, 7] * 4 and t.impedance_set.tolist() == [0, 0, 1] * 4
-    np.testing.assert_array_equal(t.inits[2], sweep.from_dict({**SPEC, "impedances": {"file": str(PM10), "rows": 7}})
+    np.testing.assert_array_equal(t.inits[2], specs.for_sweep({**SPEC, "impedances": {"file": str(PM10), "rows": 7}})
                                   .impedances[0].table[0])
     assert t.hparams["learn.gamma"].tolist() == [0.9] * 6 + [0.95] * 6 and t.hparams["learn.R_x"].shape == (12, 4)
     assert t.extra()["impedance_file"][2] == str(PM10.resolve())
@@ -182,15 +185,15 @@ def test_trial_layout_over_sets_points_seeds():
 
 def test_hyper_parameters_vary_inside_one_vmap():
     """Each lane sees its own value (here the cost weights of dHDP's stage cost)."""
-    from hpcjax.learn import dhdp
+    from hpcjax.env import cost as env_cost
 
-    cfg = sweep.from_dict(SPEC).cfg
+    cfg = specs.for_sweep(SPEC).cfg
     r_x = np.array([[1.0, 2.0, 3.0, 4.0], [0.5, 0.0, 7.0, 1.0]])
     x, u, v = jnp.ones((4, 4)), jnp.zeros((4, 3)), jnp.zeros(4)
-    f = jax.jit(jax.vmap(lambda hp: dhdp.stage_cost(sweep.apply_hparams(cfg, hp).learn, x, u, v, 0.75, use_human=True)))
+    f = jax.jit(jax.vmap(lambda hp: env_cost.stage_cost(specs.apply_hparams(cfg, hp).learn, x, u, v, 0.75, use_human=True)))
     got = f({"learn.R_x": r_x, "learn.mu": np.array([0.0, 25.0])})
     for i in range(2):
-        want = dhdp.stage_cost(cfg.learn.replace(R_x=r_x[i], mu=[0.0, 25.0][i]), x, u, v, 0.75, use_human=True)
+        want = env_cost.stage_cost(cfg.learn.replace(R_x=r_x[i], mu=[0.0, 25.0][i]), x, u, v, 0.75, use_human=True)
         np.testing.assert_allclose(got[i], want, rtol=1e-14)
 
 
@@ -201,17 +204,17 @@ def test_every_accepted_key_is_traceable():
     from hpcjax.scale import devices
     from hpcjax.sim import model, tasks
 
-    cfg = sweep.from_dict(SPEC).cfg
-    keys = sweep.traced_keys(cfg)
+    cfg = specs.for_sweep(SPEC).cfg
+    keys = specs.traced_keys(cfg)
     assert {"learn.lr_critic", "learn.gamma", "learn.R_x", "learn.actuator_noise", "sim.sensor_noise_deg"} <= set(keys)
     assert "learn.max_epochs" not in keys and "steps" not in keys and not any(k.startswith("task.") for k in keys)
-    hp = {k: np.stack([np.asarray(sweep._check_key(cfg, k))] * 2) for k in keys}
+    hp = {k: np.stack([np.asarray(specs.check_key(cfg, k))] * 2) for k in keys}
     m = devices.mesh(1)
     w = model.load()
     task = jax.tree.map(np.float64, tasks.get("fast"))
     keys2 = jax.vmap(jax.random.PRNGKey)(jnp.arange(2))
     for name in registry.ALGORITHMS:  # every learner reads its fields from the one LearnConfig
-        p = sweep._Programs(cfg, registry.get(name), w, 2, 2, m)
+        p = engine.Programs(cfg, registry.get(name), w, 2, 2, m)
         st = jax.eval_shape(p.init, keys2, jnp.ones((2, 12)), hp, task)
         st2, rec = jax.eval_shape(p.chunk, st, hp, task)
         assert jax.tree.map(lambda a: (a.shape, a.dtype), st) == jax.tree.map(lambda a: (a.shape, a.dtype), st2), name
@@ -240,13 +243,13 @@ def test_process_settings_from_flags_and_environment():
 
 
 def test_single_process_results_table(single):
-    rows = sweep.read_results(single / "results.csv")
+    rows = results.read_results(single / "results.csv")
     head = (single / "results.csv").read_text().splitlines()[0]
     assert head == ("group,algo,task,trial,seed,impedance_file,row,learn.lr_critic,sim.sensor_noise_deg,"
                     "split,metric,value")
-    assert len(rows) == 2 * 9 * 2 * len(sweep.METRICS)
+    assert len(rows) == 2 * 9 * 2 * len(results.METRICS)
     assert {(r["group"], r["split"], r["metric"]) for r in rows} == {
-        (g, s, m) for g in GROUPS for s in ("train", "eval") for m in sweep.METRICS}
+        (g, s, m) for g in GROUPS for s in ("train", "eval") for m in results.METRICS}
     rec = _records(single, "cmarl-level")
     assert rec["train_impedance"].shape == (9, 6, 12) and rec["eval_impedance"].shape == (9, 2, 12)
     assert rec["trial"].tolist() == list(range(9)) and rec["hp_learn.lr_critic"].tolist() == [0.05] * 3 + [0.1] * 3 + [0.2] * 3
@@ -274,8 +277,8 @@ def _assert_same(a, b, exact: bool, splits=("train", "eval")):
                 assert np.array_equal(x, y, equal_nan=x.dtype.kind in "fc"), (gid, k)
             else:
                 np.testing.assert_allclose(x, y, rtol=RTOL, atol=ATOL, equal_nan=True, err_msg=f"{gid} {k}")
-    ta = [r for r in sweep.read_results(a / "results.csv") if r["split"] in splits]
-    tb = [r for r in sweep.read_results(b / "results.csv") if r["split"] in splits]
+    ta = [r for r in results.read_results(a / "results.csv") if r["split"] in splits]
+    tb = [r for r in results.read_results(b / "results.csv") if r["split"] in splits]
     assert [{k: v for k, v in r.items() if k != "value"} for r in ta] == \
         [{k: v for k, v in r.items() if k != "value"} for r in tb]
     np.testing.assert_allclose([r["value"] for r in ta], [r["value"] for r in tb], rtol=0 if exact else RTOL,
@@ -380,12 +383,12 @@ def test_variants_are_groups_with_their_own_programs(tmp_path):
     """[variants]: static settings (rule switches) as separate groups, each compiled for itself;
     a variant that changes nothing gives the plain sweep's records bit for bit."""
     base = dict(SPEC, tasks=["level"], seeds=[0], steps=2, chunk=2, eval_steps=0, grid={})
-    plain = sweep.from_dict(base, ROOT)
-    var = sweep.from_dict(dict(base, variants={"same": {}, "full": {"in_band_rule": "engine-v1"}}), ROOT)
+    plain = specs.for_sweep(base, ROOT)
+    var = specs.for_sweep(dict(base, variants={"same": {}, "full": {"in_band_rule": "engine-v1"}}), ROOT)
     assert [g for g, _, _ in var.groups()] == ["same-cmarl-level", "full-cmarl-level"]
     assert var.cfg_for("full-cmarl-level").in_band_rule == "engine-v1"
-    sweep.run(plain, tmp_path / "a", progress=False)
-    sweep.run(var, tmp_path / "b", progress=False)
+    run.execute(plain, tmp_path / "a", progress=False)
+    run.execute(var, tmp_path / "b", progress=False)
     a = _records(tmp_path / "a", "cmarl-level")
     same, full = _records(tmp_path / "b", "same-cmarl-level"), _records(tmp_path / "b", "full-cmarl-level")
     for k in a:
@@ -408,5 +411,5 @@ def test_variants_are_groups_with_their_own_programs(tmp_path):
 ])
 def test_bad_variants_refused_by_name(variants, message):
     with pytest.raises(ValueError) as e:
-        sweep.from_dict(dict(SPEC, variants=variants), ROOT)
+        specs.for_sweep(dict(SPEC, variants=variants), ROOT)
     assert message in str(e.value)

@@ -71,7 +71,6 @@ def act(state: COMAState, x, z):
     return u, v
 
 
-cost = marl.cost  # the split parts come along (the trainer records 'total'); COMA learns 'total'
 
 
 # ----------------------------------------------------------------------------- losses (one phase)
@@ -148,7 +147,7 @@ def update(state: COMAState, cfg: LearnConfig, x, z, u, v, U, x_next, z_next, va
     """One COMA learning step on the transition (x, z) --(u, v)--> (x', z') with cost U.
 
     x, x_next (4, 4); z, z_next (2,); u (4, 3), v (4,) network units (the actions applied);
-    U the dict from `cost` (its 'total' is learned) or one (4,) array; valid (4,) or scalar:
+    U the dict from hpcjax.env.cost.split_cost (its 'total' is learned) or one (4,) array; valid (4,) or scalar:
     phases to train; terminal: no bootstrap. A phase that is not valid, whose inputs are not
     finite, or whose step would leave a weight not finite keeps its networks and optimiser
     state (info['skipped']).

@@ -6,9 +6,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from flax import struct
 
-N_PHASES = 4
-# (K, B, theta_e) bounds per phase (STF, STE, SWF, SWE), from the authors' scripts
-ACTION_BOUNDS = ((0.1, 0.01, 0.02), (0.01, 0.01, 0.02), (0.005, 0.001, 0.02), (0.005, 0.001, 0.02))
+from hpcjax.env.spaces import ACTION_BOUNDS, N_PHASES  # noqa: F401 (the environment's shape and bounds, re-exported)
 
 
 @struct.dataclass
@@ -19,6 +17,7 @@ class LearnConfig:
     lr_robot: float = 0.1
     lr_human: float = 0.1
     gamma: float = 0.90  # Agent/dHDP.m (0.95 in other scripts; engine-v1 used 0.95)
+    # the environment's cost (hpcjax.env.cost), its parameters here under learn.*:
     # stage cost U = x^T diag(R_x) x + R_v v^2 + u^T diag(R_u) u + mu h^2 (x: dtau, dlam, dP, dD)
     R_x: jnp.ndarray = struct.field(default_factory=lambda: 25.0 * jnp.array([0.25, 0.25, 1.0, 1.0]))
     R_u: jnp.ndarray = struct.field(default_factory=lambda: 25.0 * 0.01 * jnp.ones(3))
@@ -45,7 +44,7 @@ class LearnConfig:
     critic_action: str = struct.field(pytree_node=False, default="policy")  # "policy" | "applied"
 
     # ---- COMA and MADDPG baselines (hpcjax.learn.coma, hpcjax.learn.maddpg) ----
-    # Cost split (hpcjax.learn.marl.cost): the robot's part is the kinematic terms
+    # Cost split (hpcjax.env.cost.split_cost): the robot's part is the kinematic terms
     # R_x[2:] . (dP, dD)^2 + R_u . u^2, the human's the symmetry terms R_x[:2] . (dtau, dlam)^2
     # + R_v v^2 + mu h^2; they sum to the shared U. Each agent's cost is its own part plus
     # cost_mix times the other's: 0 splits fully, 1 gives both the shared U.

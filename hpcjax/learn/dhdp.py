@@ -17,8 +17,9 @@ Each stage is a bounded `lax.while_loop` (at most `max_epochs` steps, stopping o
 is below its tolerance). Under vmap a while_loop runs until every lane has stopped, so each
 lane carries a done flag and freezes once it is done: results do not depend on the batch.
 
-Units: the networks see actions in [-1, 1]; `scale_actions` maps them to impedance
-increments and a step-length offset. `use_human=False` is the "wout/human" learner: v is 0
+Units: the networks see actions in [-1, 1] (hpcjax.env.action.scale_actions maps them to
+impedance increments and a step-length offset); the stage cost U is the environment's
+(hpcjax.env.cost), handed to `update`. `use_human=False` is the "wout/human" learner: v is 0
 everywhere (critic input, target and cost) and the human actor is never trained.
 
 Everything is jittable and vmappable over seeds and over the traced fields of DHDPConfig.
@@ -33,7 +34,7 @@ from jax import lax
 from flax import struct
 
 from hpcjax.learn import networks as nets
-from hpcjax.learn.config import ACTION_BOUNDS, N_PHASES, LearnConfig
+from hpcjax.learn.config import N_PHASES, LearnConfig
 
 DHDPConfig = LearnConfig  # the dHDP learner reads its fields of the shared LearnConfig
 
@@ -107,49 +108,6 @@ def act(state: DHDPState, x, z, use_human: bool = True):
     u = jax.vmap(lambda w, s: nets.actor_apply(w, s, f))(state.robot, x)
     v = jax.vmap(_human_action, in_axes=(0, None, None, None))(state.human, z, use_human, f)
     return u, v
-
-
-def scale_actions(cfg: DHDPConfig, u, v):
-    """Network units to plant units: u (4, 3) -> impedance increments u * bounds; v (4,) ->
-    step-length offsets v * human_bound (m). How four phases' v make one offset is the
-    caller's choice (e.g. their mean)."""
-    return u * cfg.action_bounds, v * cfg.human_bound
-
-
-def explore(key, u_scaled, bounds, in_band_mask, scale):
-    """Actuator noise scale * bounds * N(0, 1) on phases not yet in the success band
-    (in_band_mask (4,) bool); u_scaled and bounds (4, 3) in impedance units."""
-    noise = scale * bounds * jax.random.normal(key, jnp.shape(u_scaled))
-    return u_scaled + jnp.where(jnp.asarray(in_band_mask)[:, None], 0.0, noise)
-
-
-def human_target(cfg: DHDPConfig, lam_intact):
-    """vbar = clip((lam_i - lam_o) / human_bound, -1, 1): the action the human should take."""
-    return jnp.clip((lam_intact - cfg.lam_ref) / cfg.human_bound, -1.0, 1.0)
-
-
-def h_term(cfg: DHDPConfig, v, lam_intact):
-    """The human's deviation h in the cost's mu h^2 term (paper eq. 7: h = v - vbar).
-    cost_form "authors": in metres, mu = lam_i - b_v v - lam_o (MARL_framework.m l.194, the
-    human bound b_v = GameActionBound 0.15 m); "engine-v1": in action units,
-    v - clip((lam_i - lam_o) / b_v, -1, 1)."""
-    if cfg.cost_form == "authors":
-        return lam_intact - cfg.human_bound * v - cfg.lam_ref
-    return v - human_target(cfg, lam_intact)
-
-
-def robot_cost(cfg: DHDPConfig, x, u):
-    """x^T R_x x + u^T R_u u: the stage cost without any human term (what Table 1 scores)."""
-    return jnp.sum(cfg.R_x * x**2, -1) + jnp.sum(cfg.R_u * u**2, -1)
-
-
-def stage_cost(cfg: DHDPConfig, x, u, v, lam_intact, use_human: bool = True):
-    """Paper eq. 7 per phase: x (..., 4) the normalised features, u (..., 3), v (...) in network
-    units -> U (...). Without the human, v and the h-term are dropped (R_v = mu = 0)."""
-    U = robot_cost(cfg, x, u)
-    if not use_human:
-        return U
-    return U + cfg.R_v * v**2 + cfg.mu * h_term(cfg, v, lam_intact) ** 2
 
 
 # ----------------------------------------------------------------------------- losses (one phase)

@@ -5,7 +5,7 @@ Per phase (vmap over phases, as dHDP): a deterministic robot actor u = pi_u(x) (
 and human actor v = pi_v(z) (2->6->1 tanh), each with its own centralised critic that sees
 both agents' observations and actions, Q_r(x, z, u, v) and Q_h(x, z, u, v) (biased tanh
 networks, `networks.biased_critic_apply`), learning its own agent's part of the split cost
-(`marl.cost`: robot: kinematic terms and its effort; human: symmetry terms, its effort and
+(hpcjax.env.cost.split_cost: robot: kinematic terms and its effort; human: symmetry terms, its effort and
 the h-term; cfg.cost_mix mixes in the other's part). Target copies of all four networks
 follow them by soft updates (cfg.target_tau).
 
@@ -96,7 +96,6 @@ def act(state: MADDPGState, x, z):
     return u, v
 
 
-cost = marl.cost  # {'total', 'robot', 'human'}: each critic learns its agent's part
 
 
 # ----------------------------------------------------------------------------- losses (one phase)
@@ -176,7 +175,7 @@ def update(state: MADDPGState, cfg: LearnConfig, x, z, u, v, U, x_next, z_next, 
     """One MADDPG learning step on the transition (x, z) --(u, v)--> (x', z') with cost U.
 
     x, x_next (4, 4); z, z_next (2,); u (4, 3), v (4,) in network units (the actions
-    applied); U the dict from `cost` (or one (4,) array, then every agent's cost); valid (4,)
+    applied); U the dict from hpcjax.env.cost.split_cost (or one (4,) array, then every agent's cost); valid (4,)
     or scalar bool: phases to train; terminal (4,) or scalar: no bootstrap from x'. A phase
     that is not valid, whose inputs are not finite, or whose step would leave a weight not
     finite keeps its networks, buffer and optimiser state (info['skipped']).

@@ -1,14 +1,9 @@
-"""What the COMA and MADDPG baselines share: the split of the shared cost into a robot's and a
-human's part, the centralised critic's input, Adam steps, soft target updates, and the
+"""What the COMA and MADDPG baselines share: reading the split cost they receive (`as_parts`),
+the centralised critic's input, Adam steps, soft target updates, and the
 checks that turn a transition into per-phase training data (phases to skip, inputs zeroed
 where not finite) the way `dhdp.update` does.
 
-The split (the paper's appendix on how its baselines were tailored is not available; this
-follows its text, "the shared cost is broken apart"): with x = (dtau, dlam, dP, dD),
-  robot part = R_x[2] dP^2 + R_x[3] dD^2 + R_u . u^2       (knee kinematics, own effort)
-  human part = R_x[0] dtau^2 + R_x[1] dlam^2 + R_v v^2 + mu h^2   (symmetry, own effort)
-which sum to the shared U of paper eq. 7 (`dhdp.stage_cost` with the human). Each agent's
-cost is its own part plus cfg.cost_mix times the other's (0: fully split; 1: both get U).
+The split itself is the environment's: hpcjax.env.cost.split_cost.
 """
 from __future__ import annotations
 
@@ -27,26 +22,8 @@ from hpcjax.learn.config import N_PHASES, LearnConfig
 N_CENTRAL_IN = nets.N_X + nets.N_Z + nets.N_U + nets.N_V  # centralised critic reads [x; z; u; v]
 
 
-def cost_parts(cfg: LearnConfig, x, u, v, lam_intact):
-    """The robot's and the human's parts of the shared cost, per phase: x (..., 4), u (..., 3),
-    v (...) in network units -> (robot (...), human (...)); robot + human = U."""
-    robot = cfg.R_x[2] * x[..., 2] ** 2 + cfg.R_x[3] * x[..., 3] ** 2 + jnp.sum(cfg.R_u * u**2, -1)
-    h = dhdp.h_term(cfg, v, lam_intact)
-    human = cfg.R_x[0] * x[..., 0] ** 2 + cfg.R_x[1] * x[..., 1] ** 2 + cfg.R_v * v**2 + cfg.mu * h**2
-    return robot, human
-
-
-def cost(cfg: LearnConfig, x, u, v, lam_intact) -> dict:
-    """{'total': the shared U (dhdp.stage_cost with the human, so every learner is scored
-    alike), 'robot': robot part + cost_mix * human part, 'human': human part + cost_mix *
-    robot part}, each (4,)."""
-    robot, human = cost_parts(cfg, x, u, v, lam_intact)
-    return {"total": dhdp.stage_cost(cfg, x, u, v, lam_intact, use_human=True),
-            "robot": robot + cfg.cost_mix * human, "human": human + cfg.cost_mix * robot}
-
-
 def as_parts(U) -> dict:
-    """The cost an update receives, as {'total', 'robot', 'human'}: a dict from `cost` (a part
+    """The cost an update receives, as {'total', 'robot', 'human'}: a dict from hpcjax.env.cost.split_cost (a part
     it lacks is the total), or one array that is every agent's cost (e.g. a test plant's)."""
     if isinstance(U, dict):
         if "total" not in U:

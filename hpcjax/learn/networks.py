@@ -16,10 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-N_X = 4  # robot state per phase: [dtau, dlam, dP, dD]
-N_Z = 2  # human state: [dtau, dlam]
-N_U = 3  # robot action: [dK, dB, dtheta_e]
-N_V = 1  # human action: step-length offset
+from hpcjax.env.spaces import N_U, N_V, N_X, N_Z  # the environment's shapes
+
 N_CRITIC_IN = N_X + N_V + N_U  # critic reads [x; v; u]
 CRITIC_SCALE = 0.1
 

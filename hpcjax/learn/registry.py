@@ -10,7 +10,10 @@ network units [-1, 1]):
   cost(cfg, x, u, v, lam_intact) -> U (4,), or a dict of cost parts (e.g. one per agent)
       holding the shared stage cost under "total"; update receives it as returned, and the
       trainer records and reports "total", so every algorithm is scored on the same cost.
-cfg is the one LearnConfig (hpcjax.learn.config) for every algorithm; each reads its fields.
+      The cost is the environment's (hpcjax.env.cost): an algorithm names which form of it
+      it learns (the shared U, U without the human, or the split).
+cfg is the one LearnConfig (hpcjax.learn.config) for every algorithm; each reads its fields,
+named in `reads` (a sweep refuses a grid key the algorithm does not read).
 State may hold anything (replay buffers, target networks, a PRNG key); the trainer checks all
 its floating leaves for finiteness and re-initialises it with init on NaN or repeated failure.
 """
@@ -20,6 +23,7 @@ import dataclasses
 from functools import partial
 from typing import Callable
 
+from hpcjax.env import cost as env_cost
 from hpcjax.learn import coma, dhdp, maddpg
 
 
@@ -34,6 +38,24 @@ class Algorithm:
     cost: Callable
     uses_human: bool
     description: str = ""
+    # the LearnConfig fields this algorithm's trials read (a grid on any other changes nothing
+    # and is refused); tests/test_algorithm_reads.py checks them against the traced program
+    reads: frozenset = frozenset()
+
+
+# what every trial reads whatever the learner: the cost weights on the robot's terms, the
+# action bounds and exploration noise, and the reference step length
+_TRIAL_READS = {"R_x", "R_u", "action_bounds", "actuator_noise", "human_noise", "lam_ref", "gamma"}
+_HUMAN_COST = {"R_v", "mu", "human_bound"}  # the human's terms of the shared cost
+_DHDP_READS = _TRIAL_READS | {"lr_critic", "lr_robot", "lr_human", "critic_tol", "actor_tol"}
+_BASELINE_READS = _TRIAL_READS | _HUMAN_COST | {"cost_mix", "value_scale", "target_tau"}
+READS = {
+    "cmarl": frozenset(_DHDP_READS | _HUMAN_COST),
+    # no h-term; human_bound only under engine-v1's cost form
+    "single": frozenset(_DHDP_READS | {"human_bound"}),
+    "coma": frozenset(_BASELINE_READS | {"coma_lr_critic", "coma_lr_robot", "coma_lr_human", "coma_sigma"}),
+    "maddpg": frozenset(_BASELINE_READS | {"maddpg_lr_critic", "maddpg_lr_robot", "maddpg_lr_human"}),
+}
 
 
 def _dhdp(name: str, use_human: bool, description: str) -> Algorithm:
@@ -42,9 +64,10 @@ def _dhdp(name: str, use_human: bool, description: str) -> Algorithm:
         init=dhdp.init,
         act=partial(dhdp.act, use_human=use_human),
         update=partial(dhdp.update, use_human=use_human),
-        cost=partial(dhdp.stage_cost, use_human=use_human),
+        cost=partial(env_cost.stage_cost, use_human=use_human),
         uses_human=use_human,
         description=description,
+        reads=READS[name],
     )
 
 
@@ -61,12 +84,12 @@ def register(algorithm: Algorithm) -> Algorithm:
 
 register(_dhdp("cmarl", True, "w/human: dHDP robot and human actors sharing one critic per phase"))
 register(_dhdp("single", False, "wout/human: dHDP robot actor only; v = 0 and no h-term in the cost"))
-register(Algorithm("coma", coma.init, coma.act, coma.update, coma.cost, True,
+register(Algorithm("coma", coma.init, coma.act, coma.update, env_cost.split_cost, True,
                    "COMA: one centralised critic per phase on the shared cost, Gaussian policies "
-                   "following counterfactual advantages (the other agent's action fixed)"))
-register(Algorithm("maddpg", maddpg.init, maddpg.act, maddpg.update, maddpg.cost, True,
+                   "following counterfactual advantages (the other agent's action fixed)", READS["coma"]))
+register(Algorithm("maddpg", maddpg.init, maddpg.act, maddpg.update, env_cost.split_cost, True,
                    "MADDPG: a centralised critic per agent and phase on its part of the split "
-                   "cost, deterministic policy gradients, target networks, a replay buffer"))
+                   "cost, deterministic policy gradients, target networks, a replay buffer", READS["maddpg"]))
 
 
 def get(name: str) -> Algorithm:

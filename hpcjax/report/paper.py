@@ -486,7 +486,8 @@ def knee_traces(sim_cfg, task, impedances, human_actions):
     """Simulate each (impedance, human action) once: numpy (Trace, Gait) batched on axis 0."""
     import jax
 
-    from hpcjax.sim import model, rollout
+    from hpcjax.env import rollout
+    from hpcjax.sim import model
 
     w = model.load()
     run = jax.jit(jax.vmap(lambda i, v: rollout.simulate(w, sim_cfg, task, i, v)))

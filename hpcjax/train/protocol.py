@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 
-from hpcjax.train import config as train_config
 from hpcjax.train.trial import TrialConfig
 
 
@@ -95,7 +94,9 @@ def nested(flat: dict) -> dict:
 
 def config(name: str = "authors", base: TrialConfig | None = None) -> TrialConfig:
     """TrialConfig under protocol `name`."""
-    return train_config.from_dict(nested(overrides(name)), base or TrialConfig())
+    from hpcjax.run.spec import config_from_dict
+
+    return config_from_dict(nested(overrides(name)), base or TrialConfig())
 
 
 def _fmt(d: dict) -> str:

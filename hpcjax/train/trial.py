@@ -7,11 +7,13 @@ U(x_k, u_{k-1}, v_{k-1}) (Si & Wang's dHDP: the critic learns Q(x, u) ~ r(t+1) +
 new actions -> safety -> I_{k+1} = I_k + bounded u_k (+ actuator noise on phases not yet in
 the success band).
 
-Safety (pure functions of the records): a phase whose status is -1 is reset to its initial
-impedance; after `reset_all_after` consecutive failures of any phase, or an invalid gait
-(fall, missing heel strikes, NaN), all 12 are reset; networks are re-initialised after
-`reinit_after` failures that come within `quick_fail_steps` steps of the previous reset, and
-whenever their weights stop being finite.
+The environment (hpcjax.env) owns the walker, what the learners observe, the cost, the action
+bounds and noise, and the safety rules (hpcjax.env.resets: per-phase reset on status -1,
+reset-all after `reset_all_after` consecutive failures or an invalid gait, fresh networks
+after `reinit_after` quick failures or non-finite weights); this module composes it with a
+learner. `make_step` reads top to bottom: `_evaluate` -> `_observe` -> `_update` -> `safety`
+(+ `_reinit`) -> `_act` (+ `next_impedance`) -> `convergence` -> `_record` / `_next_state`;
+the protocol's own rules here are `band_status`, `learn_mask` and `convergence`.
 
 `make_train(cfg, algo) -> train(key, init_impedance)` is one pure function whose loop is a
 `lax.scan`; `init` and `make_chunk` give the same computation in pieces for the chunked
@@ -19,16 +21,21 @@ runner (progress, checkpoints, resume).
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from hpcjax.control import fsic
-from hpcjax.gait import safety
+from hpcjax.env import cost, observe as env_observe, rollout
+from hpcjax.env.action import clip_impedance  # noqa: F401 (re-exported: part of this module's API)
+from hpcjax.env.action import explore, explore_human, network_units, next_impedance
+from hpcjax.env.observe import STATE_FORMS, observe
+from hpcjax.env.resets import Safety, all_finite, safety
 from hpcjax.learn import dhdp
 from hpcjax.learn.config import LearnConfig
 from hpcjax.learn.registry import Algorithm
-from hpcjax.sim import model, rollout
+from hpcjax.sim import model
 from hpcjax.sim.tasks import Task
 
 N_PHASES = 4
@@ -121,25 +128,6 @@ class Record:
     active: jnp.ndarray  # False once the trial has converged and stopped learning
 
 
-STATE_FORMS = ("authors", "engine-v1")
-
-
-def observe(cfg: TrialConfig, g: rollout.Gait):
-    """(f, x, z): the normalised features f (4 phases x [stance symmetry, step symmetry, dP, dD])
-    that the cost reads, and the networks' robot state x = state_scale f and human state
-    z = state_scale [stance symmetry, step symmetry] (rule 2). Invalid gaits keep their NaNs
-    (the learner skips them); a valid gait's non-finite entries read as 0."""
-    dp, dd = safety.normalise(cfg.sim.bounds, g.peak_err_deg, g.duration_err)
-    if cfg.state_form == "authors":  # MARL_framework.m l.203-204: [state, STSI, SLSI]
-        tau, lam = g.stance_si, g.step_si
-    else:
-        tau, lam = g.stance_err / cfg.stance_bound, g.step_err / cfg.step_bound
-    f = jnp.stack([jnp.full(4, tau), jnp.full(4, lam), dp, dd], axis=1)
-    f = jnp.where(g.valid, jnp.nan_to_num(f, nan=0.0, posinf=0.0, neginf=0.0), f)
-    z = jnp.stack([tau, lam])
-    return f, cfg.state_scale * f, cfg.state_scale * z
-
-
 def band_status(cfg: TrialConfig, status, lam_intact):
     """The status the in-band rule acts on (rule 4): "authors" forces every phase to 0 while the
     intact step length is more than step_band from lambda_o (MARL_framework.m l.246; a failing
@@ -172,13 +160,6 @@ def check_rules(cfg: TrialConfig) -> None:
     dhdp.check_rules(cfg.learn)
 
 
-def clip_impedance(cfg: TrialConfig, imp):
-    top = cfg.k_max_factor * jnp.abs(jnp.asarray(fsic.TARGET))
-    lo = jnp.where(jnp.arange(12) % 3 == 2, -jnp.inf, 0.0)
-    hi = jnp.where(jnp.arange(12) % 3 == 2, jnp.inf, top)
-    return jnp.clip(imp, lo, hi)
-
-
 def init(cfg: TrialConfig, algo: Algorithm, key, init_impedance) -> TrialState:
     k_net, key = jax.random.split(key)
     imp = jnp.asarray(init_impedance, jnp.float64)
@@ -202,130 +183,173 @@ def init(cfg: TrialConfig, algo: Algorithm, key, init_impedance) -> TrialState:
     )
 
 
-def all_finite(tree):
-    """One bool: every leaf of a learner state is finite (any algorithm's state pytree)."""
-    leaves = [jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves(tree) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.inexact)]
-    return jnp.all(jnp.stack(leaves)) if leaves else jnp.ones((), bool)
-
-
 def human_offset(cfg: TrialConfig, algo: Algorithm, v):
     """The step-length offset (m) the walker's human channel receives: the phases' human
     actions averaged under human_model "hip_swing", nothing under "none" (rule 1)."""
-    if cfg.human_model == "none":
-        return jnp.zeros(())
-    return jnp.mean(v) * cfg.learn.human_bound * algo.uses_human
+    return env_observe.human_offset(cfg, v, algo.uses_human)
+
+
+class Convergence(NamedTuple):
+    band_hist: jnp.ndarray  # (conv_window, 4) bool, most recent last
+    converged_at: jnp.ndarray  # int32, -1 while not converged
+    done: jnp.ndarray  # bool
+
+
+def convergence(cfg: TrialConfig, step, band_hist, converged_at, done, in_band, active) -> Convergence:
+    """The convergence rule: the trial has converged at step k once, over the last conv_window
+    steps (k + 1 >= conv_window of them seen), every phase was in the band at least conv_min
+    times; converged_at keeps the first such k (only while active), and with
+    stop_on_convergence the trial is done from then on."""
+    band = jnp.concatenate([band_hist[1:], in_band[None]], axis=0)
+    count = jnp.sum(band, axis=0)
+    conv_now = (step + 1 >= cfg.conv_window) & jnp.all(count >= cfg.conv_min)
+    converged_at = jnp.where((converged_at < 0) & conv_now & active, step, converged_at)
+    done = done | (cfg.stop_on_convergence & (converged_at >= 0))
+    return Convergence(band, converged_at, done)
+
+
+# ----------------------------------------------------------------------------- one step, in pieces
+
+
+class Outcome(NamedTuple):
+    """What one evaluation gave the trainer."""
+
+    gait: rollout.Gait
+    offset: jnp.ndarray  # the human step-length offset the walker felt, m
+    x: jnp.ndarray  # (4, 4) robot state the networks read
+    z: jnp.ndarray  # (2,) human state
+    cost: object  # the learner's cost of the outcome of the previous action, as algo.cost gave it
+    U: jnp.ndarray  # (4,) its shared total
+    score: jnp.ndarray  # (4,) the cost Table 1 compares (rule 8)
+    in_band: jnp.ndarray  # (4,) bool: in the success band as rule 4 reads it
+
+
+def _evaluate(cfg: TrialConfig, algo: Algorithm, walker: model.Walker, s: TrialState, key):
+    """Evaluate: one gait cycle of the walker at s.impedance with the human offset of s.v (rule
+    1), sensor noise drawn from key when cfg.sensor_noise -> (gait, offset)."""
+    offset = human_offset(cfg, algo, s.v)
+    return rollout.evaluate(walker, cfg.sim, cfg.task, s.impedance, offset, key if cfg.sensor_noise else None), offset
+
+
+def _observe(cfg: TrialConfig, algo: Algorithm, s: TrialState, g: rollout.Gait, offset) -> Outcome:
+    """Observe: the states (rule 2), the cost of the outcome of the last actions (s.u, s.v) as
+    the learner consumes it, the score (rule 8) and the phases in the band (rule 4)."""
+    f, x, z = observe(cfg, g)
+    lam_i = g.intact.step
+    U = algo.cost(cfg.learn, f, s.u, s.v, lam_i)  # (4,) or a dict of parts with the shared "total"
+    U_total = cost.total(U)
+    score = cost.score_cost(cfg.score, cfg.learn, f, s.u, U_total)
+    return Outcome(g, offset, x, z, U, U_total, score, band_status(cfg, g.status, lam_i) == 1)
+
+
+def _update(cfg: TrialConfig, algo: Algorithm, s: TrialState, o: Outcome, active):
+    """Update: the learner learns (s.x, s.z) --(s.u, s.v)--> (x, z) with its cost, on the
+    phases learn_mask allows (rules 4, 5), while active and a transition is there (have_prev).
+    -> (learner, learned (4,), bad_net: its weights are not all finite; None: learning off)."""
+    if not cfg.learn_enabled:
+        return s.learner, jnp.zeros(4, bool), None
+    mask = learn_mask(cfg, o.gait.status, o.gait.valid & s.have_prev & active)
+    new, _ = algo.update(s.learner, cfg.learn, s.x, s.z, s.u, s.v, o.cost, o.x, o.z, valid=mask)
+    learner = jax.tree.map(lambda a, b: jnp.where(active, a, b), new, s.learner)
+    return learner, jnp.broadcast_to(mask, (4,)), ~all_finite(learner)
+
+
+def _reinit(cfg: TrialConfig, algo: Algorithm, learner, reinit, key):
+    """Safety, the networks' part: fresh networks (algo.init from key) where reinit."""
+    if not cfg.learn_enabled:
+        return learner
+    return jax.tree.map(lambda a, b: jnp.where(reinit, a, b), algo.init(key, cfg.learn), learner)
+
+
+def _act(cfg: TrialConfig, algo: Algorithm, learner, o: Outcome, key):
+    """Act: the greedy actions at (x, z), x in_band_scale on phases in the band (rule 4,
+    "authors"), in impedance units, with exploration noise (not on phases in the band) ->
+    (u, v) for the learner's next transition, network units (rule 6: the policy's after the
+    in-band scaling, or with critic_action "applied" the applied increment), and the applied
+    increment u_imp (4, 3)."""
+    lc = cfg.learn
+    u, v = algo.act(learner, o.x, o.z)
+    if cfg.in_band_rule == "authors":  # a smaller action where the phase is in the band
+        u = jnp.where(o.in_band[:, None], cfg.in_band_scale * u, u)
+    u_imp = u * lc.action_bounds
+    if cfg.explore:
+        u_imp = explore(key, u_imp, lc.action_bounds, o.in_band, lc.actuator_noise)
+        v = explore_human(jax.random.fold_in(key, 1), v, o.in_band, lc.human_noise)
+    if lc.critic_action == "applied":  # the learner learns from the action applied, noise included
+        u = network_units(u_imp, lc.action_bounds)
+    return u, v, u_imp
+
+
+def _record(s: TrialState, o: Outcome, learned, sf: Safety, u_imp, active) -> Record:
+    """Record: what this step saw and did (the costs are NaN before the first transition)."""
+    g = o.gait
+    return Record(
+        impedance=s.impedance,
+        peak_err_deg=g.peak_err_deg,
+        duration_err=g.duration_err,
+        stance_err=g.stance_err,
+        step_err=g.step_err,
+        stance_si=g.stance_si,
+        step_si=g.step_si,
+        status=g.status,
+        phase_cost=g.cost,
+        stage_cost=jnp.where(s.have_prev, o.U, jnp.nan),
+        score_cost=jnp.where(s.have_prev, o.score, jnp.nan),
+        band=o.in_band,
+        learned=learned & active,
+        u=u_imp,
+        v=o.offset,
+        valid=g.valid,
+        reset=sf.reset & active,
+        reset_all=sf.reset_all & active,
+        reinit=sf.reinit & active,
+        active=active,
+    )
+
+
+def _next_state(s: TrialState, key, learner, o: Outcome, u, v, impedance, sf: Safety, conv: Convergence,
+                active) -> TrialState:
+    """The state to carry: a trial that is done keeps everything but its step count and key.
+    A transition is available next step unless the gait was invalid or a phase was reset."""
+    keep = lambda a, b: jnp.where(active, a, b)
+    return TrialState(
+        step=s.step + 1,
+        key=key,
+        learner=learner,
+        impedance=keep(impedance, s.impedance),
+        init_impedance=s.init_impedance,
+        x=keep(o.x, s.x),
+        z=keep(o.z, s.z),
+        u=keep(u, s.u),
+        v=keep(v, s.v),
+        have_prev=keep(o.gait.valid & ~sf.any_reset, s.have_prev),
+        fail_streak=keep(sf.fail_streak, s.fail_streak),
+        since_reset=keep(sf.since_reset, s.since_reset),
+        quick_fails=keep(sf.quick_fails, s.quick_fails),
+        band_hist=keep(conv.band_hist, s.band_hist),
+        converged_at=conv.converged_at,
+        done=conv.done,
+    )
 
 
 def make_step(cfg: TrialConfig, algo: Algorithm, walker: model.Walker):
+    """step(state, _) -> (state, record): one learning step, evaluate -> observe -> update ->
+    safety -> act -> record."""
     check_rules(cfg)
-    lc = cfg.learn
 
     def step(s: TrialState, _):
         key, k_noise, k_explore, k_reinit = jax.random.split(s.key, 4)
-        v_m = human_offset(cfg, algo, s.v)
-        g = rollout.evaluate(walker, cfg.sim, cfg.task, s.impedance, v_m, k_noise if cfg.sensor_noise else None)
-        f, x, z = observe(cfg, g)
-        lam_i = g.intact.step
-        U = algo.cost(lc, f, s.u, s.v, lam_i)  # (4,) or a dict of parts with the shared "total"
-        U_total = U["total"] if isinstance(U, dict) else U
-        score = dhdp.robot_cost(lc, f, s.u) if cfg.score == "authors" else U_total
-        status = g.status
-        band_st = band_status(cfg, status, lam_i)
-        active = ~s.done
-        learner = s.learner
-        reinit = jnp.zeros((), bool)
-        learned = jnp.zeros(4, bool)
-        if cfg.learn_enabled:
-            mask = learn_mask(cfg, status, g.valid & s.have_prev & active)
-            new, info = algo.update(learner, lc, s.x, s.z, s.u, s.v, U, x, z, valid=mask)
-            learner = jax.tree.map(lambda a, b: jnp.where(active, a, b), new, learner)
-            bad_net = ~all_finite(learner)
-            learned = jnp.broadcast_to(mask, (4,))
-        else:
-            bad_net = jnp.zeros((), bool)
-
-        failing = status == -1
-        fail_streak = jnp.where(failing, s.fail_streak + 1, 0)
-        reset_all = ~g.valid | jnp.any(fail_streak >= cfg.reset_all_after)
-        reset = jnp.where(reset_all, True, failing)
-        any_reset = jnp.any(reset)
-        quick = any_reset & (s.since_reset < cfg.quick_fail_steps)
-        quick_fails = s.quick_fails + quick.astype(jnp.int32)
-        if cfg.learn_enabled:
-            reinit = (quick_fails >= cfg.reinit_after) | bad_net
-            learner = jax.tree.map(
-                lambda a, b: jnp.where(reinit & active, a, b), algo.init(k_reinit, lc), learner
-            )
-            quick_fails = jnp.where(reinit, 0, quick_fails)
-        since_reset = jnp.where(any_reset, 0, s.since_reset + 1)
-        fail_streak = jnp.where(reset_all, 0, fail_streak)
-
-        u, v = algo.act(learner, x, z)
-        in_band = band_st == 1
-        if cfg.in_band_rule == "authors":  # a smaller action where the phase is in the band
-            u = jnp.where(in_band[:, None], cfg.in_band_scale * u, u)
-        u_imp = u * lc.action_bounds
-        if cfg.explore:
-            u_imp = dhdp.explore(k_explore, u_imp, lc.action_bounds, in_band, lc.actuator_noise)
-            # the human explores too (lc.human_noise, network units; 0 in the reference)
-            v_noise = lc.human_noise * jax.random.normal(jax.random.fold_in(k_explore, 1), v.shape)
-            v = jnp.clip(v + jnp.where(jnp.all(in_band), 0.0, v_noise), -1.0, 1.0)
-        if lc.critic_action == "applied":  # the learner learns from the action applied, noise included
-            u = jnp.where(lc.action_bounds > 0, u_imp / jnp.where(lc.action_bounds > 0, lc.action_bounds, 1.0), 0.0)
-        # else u stays the policy's (after the in-band scaling): what the cost charges, as the
-        # authors' reward does; the critic re-reads the policy at the previous state itself
-        reset12 = jnp.repeat(reset, 3)
-        stepped = clip_impedance(cfg, s.impedance + u_imp.reshape(12))
-        new_imp = jnp.where(reset12, s.init_impedance, stepped)
-
-        band = jnp.concatenate([s.band_hist[1:], in_band[None]], axis=0)
-        count = jnp.sum(band, axis=0)
-        conv_now = (s.step + 1 >= cfg.conv_window) & jnp.all(count >= cfg.conv_min)
-        converged_at = jnp.where((s.converged_at < 0) & conv_now & active, s.step, s.converged_at)
-        done = s.done | (cfg.stop_on_convergence & (converged_at >= 0))
-
-        keep = lambda a, b: jnp.where(active, a, b)
-        rec = Record(
-            impedance=s.impedance,
-            peak_err_deg=g.peak_err_deg,
-            duration_err=g.duration_err,
-            stance_err=g.stance_err,
-            step_err=g.step_err,
-            stance_si=g.stance_si,
-            step_si=g.step_si,
-            status=status,
-            phase_cost=g.cost,
-            stage_cost=jnp.where(s.have_prev, U_total, jnp.nan),
-            score_cost=jnp.where(s.have_prev, score, jnp.nan),
-            band=in_band,
-            learned=learned & active,
-            u=u_imp,
-            v=v_m,
-            valid=g.valid,
-            reset=reset & active,
-            reset_all=reset_all & active,
-            reinit=reinit & active,
-            active=active,
-        )
-        new_state = TrialState(
-            step=s.step + 1,
-            key=key,
-            learner=learner,
-            impedance=keep(new_imp, s.impedance),
-            init_impedance=s.init_impedance,
-            x=keep(x, s.x),
-            z=keep(z, s.z),
-            u=keep(u, s.u),
-            v=keep(v, s.v),
-            have_prev=keep(g.valid & ~any_reset, s.have_prev),
-            fail_streak=keep(fail_streak, s.fail_streak),
-            since_reset=keep(since_reset, s.since_reset),
-            quick_fails=keep(quick_fails, s.quick_fails),
-            band_hist=keep(band, s.band_hist),
-            converged_at=converged_at,
-            done=done,
-        )
-        return new_state, rec
+        active = ~s.done  # once converged (stop_on_convergence) the trial records but stays put
+        g, offset = _evaluate(cfg, algo, walker, s, k_noise)
+        o = _observe(cfg, algo, s, g, offset)
+        learner, learned, bad_net = _update(cfg, algo, s, o, active)
+        sf = safety(cfg, g.status, g.valid, s.fail_streak, s.since_reset, s.quick_fails, bad_net)
+        learner = _reinit(cfg, algo, learner, sf.reinit & active, k_reinit)
+        u, v, u_imp = _act(cfg, algo, learner, o, k_explore)
+        impedance = next_impedance(cfg, s.impedance, s.init_impedance, u_imp, sf.reset)
+        conv = convergence(cfg, s.step, s.band_hist, s.converged_at, s.done, o.in_band, active)
+        rec = _record(s, o, learned, sf, u_imp, active)
+        return _next_state(s, key, learner, o, u, v, impedance, sf, conv, active), rec
 
     return step
 

@@ -35,6 +35,8 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from hpcjax.io import flatten, sha256
+
 __all__ = ["CheckpointError", "CorruptCheckpointWarning", "Checkpointer"]
 
 _FORMAT = "hpcjax.checkpoint/1"
@@ -105,13 +107,6 @@ def _host_all(leaves: list) -> list[np.ndarray]:
     return [np.ascontiguousarray(np.asarray(a)) for a in jax.device_get(raw)]
 
 
-def _sha256(a: np.ndarray) -> str:
-    h = hashlib.sha256()
-    h.update(f"{a.dtype.str}{a.shape}".encode())
-    h.update(memoryview(a.reshape(-1).view(np.uint8)) if a.size else b"")
-    return h.hexdigest()
-
-
 def _abstract(x):
     """Restore target for one template leaf: keeps jax arrays jax (same sharding), numpy numpy."""
     if isinstance(x, jax.ShapeDtypeStruct):
@@ -124,32 +119,27 @@ def _abstract(x):
     return jax.ShapeDtypeStruct(a.shape, a.dtype)
 
 
-def _flatten_dict(d: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(d, dict) and d:
-        out: dict[str, Any] = {}
-        for k, v in d.items():
-            out.update(_flatten_dict(v, f"{prefix}.{k}" if prefix else str(k)))
-        return out
-    return {prefix or "<root>": d}
-
-
 def _short(v: Any, n: int = 80) -> str:
     s = json.dumps(v, sort_keys=True, default=str)
     return s if len(s) <= n else s[: n - 3] + "..."
 
 
-def _fingerprint_diff(saved: dict, current: dict) -> list[str]:
-    """Human-readable differences, one per differing (dotted) key."""
-    a, b = _flatten_dict(saved), _flatten_dict(current)
+def _differences(a: dict, b: dict, name_a: str, name_b: str) -> list[str]:
+    """Human-readable differences of two flat dicts, one per differing key."""
     out = []
     for k in sorted(set(a) | set(b)):
         if k not in b:
-            out.append(f"{k}: only in checkpoint ({_short(a[k])})")
+            out.append(f"{k}: only in {name_a} ({_short(a[k])})")
         elif k not in a:
-            out.append(f"{k}: only in current run ({_short(b[k])})")
+            out.append(f"{k}: only in {name_b} ({_short(b[k])})")
         elif _canonical(a[k]) != _canonical(b[k]):
-            out.append(f"{k}: checkpoint={_short(a[k])} current={_short(b[k])}")
+            out.append(f"{k}: {name_a}={_short(a[k])} {name_b}={_short(b[k])}")
     return out
+
+
+def _fingerprint_diff(saved: dict, current: dict) -> list[str]:
+    """One line per differing (dotted) key of two fingerprints."""
+    return _differences(flatten(saved), flatten(current), "checkpoint", "current run")
 
 
 def _diff_keys(diffs: list[str]) -> list[str]:
@@ -269,7 +259,7 @@ class Checkpointer:
         specs = []
         for (p, x), host in zip(leaves, _host_all([x for _, x in leaves])):
             shape, dtype = _leaf_spec(x)
-            specs.append({"path": _path(p), "shape": shape, "dtype": dtype, "sha256": _sha256(host)})
+            specs.append({"path": _path(p), "shape": shape, "dtype": dtype, "sha256": sha256(host)})
         meta = {"format": _FORMAT, "step": step, "fingerprint": self.fingerprint, "leaves": specs,
                 "saved_at": time.time()}
         meta["digest"] = _digest(meta)
@@ -337,7 +327,7 @@ class Checkpointer:
                 if len(r_leaves) != len(meta["leaves"]):
                     raise ValueError(f"restored {len(r_leaves)} leaves, expected {len(meta['leaves'])}")
                 for x, d in zip(_host_all(r_leaves), meta["leaves"]):
-                    if _sha256(x) != d["sha256"]:
+                    if sha256(x) != d["sha256"]:
                         raise ValueError(f"checksum mismatch for leaf {d['path']!r} (array data damaged)")
             except Exception as e:  # noqa: BLE001 - unreadable/garbage data means corrupt
                 why = f"{type(e).__name__}: {str(e)[:300]}"
@@ -391,16 +381,8 @@ class Checkpointer:
         self._mgr.reload()
 
     def _structure_message(self, step: int, saved, current) -> str:
-        saved_d = {p: (tuple(sh), dt) for p, sh, dt in saved}
-        cur_d = {p: (tuple(sh), dt) for p, sh, dt in current}
-        diffs = []
-        for p in sorted(set(saved_d) | set(cur_d)):
-            if p not in cur_d:
-                diffs.append(f"{p}: only in checkpoint {saved_d[p]}")
-            elif p not in saved_d:
-                diffs.append(f"{p}: only in template {cur_d[p]}")
-            elif saved_d[p] != cur_d[p]:
-                diffs.append(f"{p}: checkpoint shape/dtype {saved_d[p]} vs template {cur_d[p]}")
+        diffs = _differences({p: [list(sh), dt] for p, sh, dt in saved}, {p: [list(sh), dt] for p, sh, dt in current},
+                             "checkpoint (shape, dtype)", "template")
         if not diffs:
             diffs.append("same leaves in a different order")
         shown = "; ".join(diffs[:20]) + (f"; ... ({len(diffs) - 20} more)" if len(diffs) > 20 else "")

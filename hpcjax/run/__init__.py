@@ -1,0 +1,104 @@
+"""One execution path: a Spec (hpcjax.run.spec) run by the one engine (hpcjax.run.engine)
+into the store's layout (hpcjax.run.store), tables by hpcjax.run.results.
+
+    spec = run.spec.for_train(algo="cmarl", task="level", impedances="experiments/quick_impedances.csv")
+    run.execute(spec, "runs/demo")            # or spec.for_protocol(path), spec.for_sweep(path)
+"""
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+__all__ = ["execute"]
+
+
+def execute(spec, out, *, resume: bool = False, progress: bool = True, devices_per_process: int | None = None,
+            log=print) -> dict | None:
+    """Run (or continue) every unfinished group of `spec` into `out`; every process of a
+    jax.distributed job calls this. Everything is checked before anything is written.
+
+    Returns {"groups": {id: summary}, "timing": {id: {...}}, "skipped": [ids finished earlier]}
+    for the run and studies layouts; for a sweep its merged summary on process 0 (None on the
+    other processes, or when it was finished before)."""
+    import jax
+
+    from hpcjax.learn import registry
+    from hpcjax.run import engine, results, store
+    from hpcjax.scale import devices, distributed
+    from hpcjax.sim import model, tasks
+
+    out = Path(out)
+    mesh = devices.process_mesh(devices_per_process)
+    layout = {"processes": jax.process_count(), "devices": mesh.size}
+    st = store.open_store(spec, out, layout)
+    todo = st.check(resume)
+    sweep = spec.layout == "sweep"
+    if sweep:
+        distributed.barrier("hpcjax-sweep-checked")  # no process writes before all have checked
+        if todo is None:
+            return None
+    st.begin(todo)
+    trials = spec.trials()
+    n_local = engine.local_count(len(trials), mesh)
+    per_trial = spec.steps + spec.eval_steps
+    bar = None
+    if sweep and todo:
+        restored = sum(st.saved_chunks(g) for g in todo) if resume else 0
+        n_groups = len(spec.groups)
+        bar = engine.ProgressBar(n_groups * n_local * per_trial,
+                                 done=((n_groups - len(todo)) * per_trial + restored * spec.chunk) * n_local,
+                                 total_trials=n_groups * n_local, done_trials=(n_groups - len(todo)) * n_local,
+                                 enabled=progress and jax.process_index() == 0,
+                                 label=f"sweep {spec.name}" + (f" (process 0 of {layout['processes']})"
+                                                               if layout["processes"] > 1 else ""))
+    walker = model.load() if todo else None
+    programs: dict = {}
+    outcome = {"groups": {}, "timing": {}, "skipped": []}
+    run_id = f"{time.time():.6f}-{os.getpid()}"  # tells which invocation computed a group
+    t0 = time.perf_counter()
+    for i, g in enumerate(spec.groups, 1):
+        head = f"[{i}/{len(spec.groups)}] {g.id}: {g.algo} on {g.task}"
+        if g not in todo:
+            if spec.layout != "sweep":
+                outcome["skipped"].append(g.id)
+                outcome["groups"][g.id] = st.read(g)
+                if spec.layout == "studies":
+                    log(f"{head}: finished earlier (summary.json), skipped", flush=True)
+            continue
+        if spec.layout == "studies":
+            log(f"{head}, {len(trials)} trials ({len(spec.seeds)} seeds × {len(trials) // len(spec.seeds)} impedances), "
+                f"{spec.steps} learning steps + {spec.eval_steps} evaluation steps", flush=True)
+        cfg = spec.cfg_for(g)
+        algo = registry.get(g.algo)
+        key = (g.variant, g.algo) if spec.task_input == "traced" else g.id
+        if key not in programs:
+            programs[key] = engine.Programs(cfg, algo, walker, spec.chunk, spec.eval_steps, mesh, spec.task_input)
+        group_bar = bar or engine.ProgressBar(
+            len(trials) * per_trial, done=0, label=g.id if spec.layout == "studies" else g.algo, enabled=progress)
+        t_group = time.perf_counter()
+        res = engine.run_group(programs[key], cfg, g.algo, trials, tasks.get(g.task), mesh, steps=spec.steps,
+                               chunk=spec.chunk, eval_steps=spec.eval_steps, checkpoint_dir=st.checkpoint_dir(g),
+                               checkpoint_every=spec.checkpoint_every, resume=resume or spec.layout == "studies",
+                               progress_fn=group_bar, fingerprint_extra={"task": g.task})
+        res.timing["run_id"] = run_id
+        if bar is None:
+            group_bar.close()
+        else:
+            bar.trials_done(int(res.rows.size))
+        summ = st.write(g, res)
+        outcome["timing"][g.id] = {**res.timing, "group_wall_s": time.perf_counter() - t_group}
+        if summ is not None:
+            outcome["groups"][g.id] = summ
+            t = summ[g.algo]["train"]
+            log(f"{g.algo} on {g.task}: {t['trials']} trials, success {t['success_rate']['mean']:.2f}, wall "
+                f"{res.timing['wall_s']:.1f} s ({res.timing['learning_steps_per_s'] or 0:.0f} learning steps/s); "
+                f"wrote {st.folder(g)}", flush=True)
+    if bar is not None:
+        bar.close()
+    if not sweep:
+        return outcome
+    distributed.barrier("hpcjax-sweep-merge")
+    if jax.process_index() != 0:
+        return None
+    return results.merge(out, spec, st.layout, compute_s=time.perf_counter() - t0 if todo else None)

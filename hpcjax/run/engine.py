@@ -1,0 +1,265 @@
+"""The one chunked loop: a group's trials in one vmapped, jitted program on a ('trials',) mesh
+(one device is the smallest mesh; several devices or jax.distributed processes are larger
+ones), driven by a Python loop of jitted chunks that checkpoints, resumes bit for bit (trial i
+keeps its lane) and reports to a Brax-style `progress_fn(evaluations_done, metrics)`.
+
+Each program is a shard_map of the per-trial vmap: every device runs the vmap over its own
+block of trials with no collective. (A plain jit of the vmap would make the SPMD partitioner
+all-reduce the predicate of every batched while loop, e.g. dHDP's epoch loop, across all
+devices and hosts once per iteration.) A lane's result does not depend on its neighbours.
+The trial axis is padded to a multiple of the devices; padded lanes are dropped.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable
+
+import numpy as np
+
+from hpcjax.run import spec as spec_mod
+from hpcjax.run import store
+
+# ----------------------------------------------------------------------------- compile bookkeeping
+
+_CACHE_HITS = {"n": 0, "listening": False}
+
+
+def _count_hits(event, **_):
+    if event == "/jax/compilation_cache/cache_hits":
+        _CACHE_HITS["n"] += 1
+
+
+def _compile(fn, *args) -> tuple[object, dict]:
+    """fn.lower(*args).compile(), timed, noting whether the persistent cache served it."""
+    import jax
+
+    if not _CACHE_HITS["listening"]:
+        jax.monitoring.register_event_listener(_count_hits)
+        _CACHE_HITS["listening"] = True
+    before = _CACHE_HITS["n"]
+    t0 = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    return compiled, {"compile_s": time.perf_counter() - t0, "from_cache": _CACHE_HITS["n"] > before}
+
+
+class Programs:
+    """The jitted programs of one (config, algorithm): init, chunk, evaluate and the records
+    buffer update, each taking (…, hparams, task). With task_input "traced" the task is an
+    argument, so every task (and hyper-parameter point) shares one compiled program; with
+    "constant" the config's own task is compiled in and the argument is unused."""
+
+    def __init__(self, cfg, algo, walker, chunk: int, eval_steps: int, mesh, task_input: str = "traced"):
+        import jax
+        from jax import lax
+        from jax.sharding import PartitionSpec as P
+
+        from hpcjax.scale import devices
+        from hpcjax.train import trial
+
+        if task_input not in ("traced", "constant"):
+            raise ValueError(f"task_input {task_input!r}: 'traced' or 'constant'")
+        self.sharding = s = devices.trial_sharding(mesh)
+        if task_input == "traced":
+            with_hp = lambda hp, task: spec_mod.apply_hparams(cfg, hp).replace(task=task)
+        else:
+            with_hp = lambda hp, task: spec_mod.apply_hparams(cfg, hp)
+        rows = P(devices.AXIS)
+
+        def per_device(f, n_in):
+            body = jax.vmap(f, in_axes=(0,) * (n_in - 1) + (None,))
+            return jax.jit(jax.shard_map(body, mesh=mesh, in_specs=(rows,) * (n_in - 1) + (P(),), out_specs=rows,
+                                         check_vma=False))  # the walker linearises with unvarying tangents
+
+        self.init = per_device(lambda k, i, hp, task: trial.init(with_hp(hp, task), algo, k, i), 4)
+        self.chunk = per_device(lambda st, hp, task: trial.make_chunk(with_hp(hp, task), algo, walker, chunk)(st), 3)
+        self.evaluate = None
+        if eval_steps:
+            self.evaluate = per_device(
+                lambda st, hp, task: trial.make_evaluate(with_hp(hp, task), algo, walker, eval_steps)(st), 3)
+        self.put = jax.jit(
+            lambda buf, rec, off: jax.tree.map(lambda b, r: lax.dynamic_update_slice_in_dim(b, r, off, axis=1), buf, rec),
+            donate_argnums=0, out_shardings=s)
+        self.compiled = {}
+        self.compile_info = {}
+
+    def get(self, name: str, *args):
+        if name not in self.compiled:
+            self.compiled[name], self.compile_info[name] = _compile(getattr(self, name), *args)
+        return self.compiled[name]
+
+
+def _replicated(tree, mesh):
+    import jax
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    s = NamedSharding(mesh, PartitionSpec())
+    return jax.tree.map(lambda a: jax.make_array_from_callback(np.shape(a), s, lambda idx: np.asarray(a)[idx]), tree)
+
+
+def local_count(n: int, mesh) -> int:
+    """How many real (unpadded) trials this process's devices hold."""
+    import jax
+
+    size = -(-n // mesh.size) * mesh.size
+    per = size // mesh.size
+    mine = [i for i, d in enumerate(mesh.devices.flat) if d.process_index == jax.process_index()]
+    return int(sum(max(0, min(n, (i + 1) * per) - i * per) for i in mine))
+
+
+# ----------------------------------------------------------------------------- the loop
+
+
+@dataclasses.dataclass
+class GroupResult:
+    """This process's rows of one group (numpy): trials, records (Record, (B, steps, ...)),
+    the evaluation pass (or None), the final state, and timing."""
+
+    rows: np.ndarray  # indices into the group's trials
+    trials: object  # spec.Trials of those rows
+    records: object
+    eval: object
+    state: object
+    timing: dict
+
+
+def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, steps: int, chunk: int,
+              eval_steps: int = 0, checkpoint_dir=None, checkpoint_every: int = 1, resume: bool = False,
+              progress_fn: Callable | None = None, fingerprint_extra: dict | None = None) -> GroupResult:
+    """Train a group's trials for `steps` learning steps in chunks (all processes together),
+    checkpointing every `checkpoint_every` chunks into checkpoint_dir, then run the evaluation
+    pass. progress_fn(evaluations, metrics) is called after every chunk and the evaluation."""
+    import jax
+
+    from hpcjax.run.checkpoint import Checkpointer
+    from hpcjax.scale import devices
+
+    if steps % chunk:
+        raise ValueError(f"steps ({steps}) must be a multiple of the chunk length ({chunk})")
+    t_begin = time.perf_counter()
+    compiled_before = set(programs.compile_info)
+    n = len(trials)
+    size = devices.padded_size(n, mesh.size)
+    host = devices.pad((np.asarray(trials.keys()), trials.inits, trials.hparams), size)
+    keys, inits, hp = devices.put_global(host, mesh)
+    task = _replicated(jax.tree.map(np.float64, task), mesh)
+    state = programs.init(keys, inits, hp, task)
+    chunk_c = programs.get("chunk", state, hp, task)
+    shapes = chunk_c.out_info[1]
+    zeros = jax.jit(lambda: jax.tree.map(lambda s: jax.numpy.zeros((s.shape[0], steps) + s.shape[2:], s.dtype), shapes),
+                    out_shardings=programs.sharding)
+    records = zeros()
+    start, ckpt = 0, None
+    if checkpoint_dir is not None:
+        fp = store.fingerprint(cfg, algo_name, trials, chunk, padded_trials=size, devices=mesh.size,
+                               processes=jax.process_count(), **(fingerprint_extra or {}))
+        ckpt = Checkpointer(checkpoint_dir, fingerprint=fp, keep=2)
+        if resume:
+            got = ckpt.restore({"state": state, "records": records})
+            if got is not None:
+                start, saved = got
+                state, records = saved["state"], saved["records"]
+        elif ckpt.latest_step() is not None:
+            raise ValueError(f"{checkpoint_dir} already holds checkpoints: pass --resume to continue, or choose another --out")
+    rows = devices.local_rows(keys)[0]
+    n_local = int(np.sum(rows < n))
+    n_chunks = steps // chunk
+    compile_s = programs.compile_info["chunk"]["compile_s"] if "chunk" not in compiled_before else None
+    put = None
+    t_run = 0.0
+    for c in range(start, n_chunks):
+        t0 = time.perf_counter()
+        state, rec = chunk_c(state, hp, task)
+        if put is None:
+            put = programs.get("put", records, rec, np.int32(0))
+        records = put(records, rec, np.int32(c * chunk))
+        jax.block_until_ready(records)
+        dt = time.perf_counter() - t0
+        t_run += dt
+        if ckpt is not None and ((c + 1) % checkpoint_every == 0 or c + 1 == n_chunks):
+            ckpt.save(c + 1, {"state": state, "records": records})
+        if progress_fn is not None:
+            progress_fn(chunk * n_local, {"evals_per_s": chunk * n_local / max(dt, 1e-9), "compile_s": compile_s,
+                                          "step": (c + 1) * chunk, "trials": n_local})
+    if ckpt is not None:
+        ckpt.close()
+    ev, t_eval = None, 0.0
+    if programs.evaluate is not None:
+        evaluate = programs.get("evaluate", state, hp, task)
+        t0 = time.perf_counter()
+        ev = evaluate(state, hp, task)
+        jax.block_until_ready(ev)
+        t_eval = time.perf_counter() - t0
+        if progress_fn is not None:
+            progress_fn(eval_steps * n_local, {"evals_per_s": eval_steps * n_local / max(t_eval, 1e-9),
+                                               "step": steps, "trials": n_local, "evaluation": True})
+    rows, local = devices.local_rows({"train": records, "state": state} if ev is None
+                                     else {"train": records, "state": state, "eval": ev})
+    keep = rows < n  # padded lanes are dropped here
+    sel = rows[keep]
+    local = jax.tree.map(lambda a: a[keep], local)
+    steps_run = (n_chunks - start) * chunk
+    timing = {
+        "process": jax.process_index(), "trials": int(sel.size), "padded_trials": size, "devices": mesh.size,
+        # programs compiled (or loaded from the persistent cache) for this group; later groups of
+        # the same program reuse them
+        "compiled": {k: v for k, v in programs.compile_info.items() if k not in compiled_before},
+        "compile_s": sum(v["compile_s"] for k, v in programs.compile_info.items() if k not in compiled_before),
+        "run_s": t_run, "eval_s": t_eval, "wall_s": time.perf_counter() - t_begin,
+        "evaluations_per_s": steps_run * int(sel.size) / t_run if t_run else None,
+        "learning_steps_per_s": steps_run * int(sel.size) / t_run if t_run else None,
+        "resumed_from_step": start * chunk,
+    }
+    return GroupResult(rows=sel, trials=trials.select(sel), records=local["train"], eval=local.get("eval"),
+                       state=local["state"], timing=timing)
+
+
+def train(cfg, algo, trials, *, chunk: int = 25, eval_steps: int = 0, walker=None, mesh=None,
+          checkpoint_dir=None, checkpoint_every: int = 1, resume: bool = False,
+          progress_fn: Callable | None = None) -> GroupResult:
+    """The Python API: train `trials` (spec.batch(seeds, inits)) of one config and algorithm
+    for cfg.steps learning steps, its task compiled in; no files unless checkpoint_dir."""
+    from hpcjax.scale import devices
+    from hpcjax.sim import model
+
+    walker = walker or model.load()
+    mesh = mesh or devices.mesh(1)
+    programs = Programs(cfg, algo, walker, chunk, eval_steps, mesh, task_input="constant")
+    return run_group(programs, cfg, algo.name, trials, cfg.task, mesh, steps=cfg.steps, chunk=chunk,
+                     eval_steps=eval_steps, checkpoint_dir=checkpoint_dir, checkpoint_every=checkpoint_every,
+                     resume=resume, progress_fn=progress_fn)
+
+
+# ----------------------------------------------------------------------------- progress
+
+
+class ProgressBar:
+    """The default progress_fn: one tqdm bar over evaluations (one 2.2 s walk of one trial),
+    with evaluations/s, compile time and trials finished; tqdm gives the ETA."""
+
+    def __init__(self, total: int, done: int = 0, total_trials: int = 0, done_trials: int = 0, label: str = "train",
+                 enabled: bool = True):
+        self.bar = None
+        self.total_trials, self.done_trials = total_trials, done_trials
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=done, unit="eval", desc=label, dynamic_ncols=True)
+
+    def __call__(self, evals: int, metrics: dict):
+        if self.bar is None:
+            return
+        post = {"evals/s": f"{metrics.get('evals_per_s', 0):.0f}"}
+        if metrics.get("compile_s") is not None:
+            post["compile_s"] = f"{metrics['compile_s']:.1f}"
+        if self.total_trials:
+            post["trials"] = f"{self.done_trials}/{self.total_trials}"
+        self.bar.set_postfix(post, refresh=False)
+        self.bar.update(evals)
+
+    def trials_done(self, k: int):
+        self.done_trials += k
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()

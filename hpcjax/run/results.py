@@ -1,0 +1,131 @@
+"""Finished groups as tables: a run folder's summary.json, a sweep's merge (shards ->
+records/<group>.npz, the tidy results.csv, summary.json) and the readers `hpcjax report` uses."""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io as _io
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from hpcjax import io, provenance
+from hpcjax.run import store
+
+METRICS = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "success", "safety_resets")
+
+
+def run_summary(group, rec: dict, timing: dict, eval_steps: int) -> dict:
+    """summary.json of a run folder: {algo: {train, eval, task, timing, provenance}}."""
+    from hpcjax.report import metrics
+
+    s = {"train": metrics.summary(rec, "train")}
+    if eval_steps:
+        s["eval"] = metrics.summary(rec, "eval")
+    s.update(task=group.task, timing=timing, provenance=provenance.record())
+    return {group.algo: s}
+
+
+def _fmt_value(v) -> str:
+    a = np.asarray(v)
+    return repr(a.item()) if a.ndim == 0 else json.dumps(a.tolist())
+
+
+def point_label(hp: dict) -> str:
+    return ",".join(f"{k}={_fmt_value(v)}" for k, v in hp.items())
+
+
+def merge(out, spec, layout: dict, compute_s: float | None = None) -> dict:
+    """Shards -> records/<group>.npz, results.csv and summary.json (last); then the work folders
+    go. Idempotent: a merge killed half-way is redone by the next --resume."""
+    from hpcjax.report import metrics
+    from hpcjax.train import trial
+
+    out = Path(out)
+    nproc = int(layout["processes"])
+    trials = spec.trials()
+    points = spec.points()
+    keys = list(spec.grid)
+    fields = [f.name for f in dataclasses.fields(trial.Record)]
+    table_rows = []
+    summary = {"name": spec.name, "layout": layout, "trials_per_group": len(trials), "groups": {}}
+    for g in spec.groups:
+        gdir = out / "groups" / g.id
+        shards = [store.load_records(gdir / f"shard-{p}.npz") for p in range(nproc)]
+        rec = {k: np.concatenate([s[k] for s in shards]) for k in shards[0]}
+        order = np.argsort(rec["trial"], kind="stable")
+        rec = {k: v[order] for k, v in rec.items()}
+        if not np.array_equal(rec["trial"], np.arange(len(trials))):
+            raise ValueError(f"{gdir}: shards do not cover trials 0..{len(trials) - 1} exactly once")
+        has_eval = "eval_valid" in rec
+        mk = lambda prefix: trial.Record(**{f: rec[f"{prefix}_{f}"] for f in fields})
+        store.save_records(out / "records" / f"{g.id}.npz", trials, mk("train"), mk("eval") if has_eval else None,
+                           extra=trials.extra())
+        timing = {}
+        for p in range(nproc):
+            tp = gdir / f"timing-{p}.json"
+            if tp.is_file():
+                timing[str(p)] = json.loads(tp.read_text())
+        splits = ["train"] + (["eval"] if has_eval else [])
+        per = {s: metrics.per_trial(rec, s) for s in splits}
+        for t in range(len(trials)):
+            base = [g.id] + ([g.variant] if spec.variants else []) + \
+                [g.algo, g.task, t, int(trials.seeds[t]), trials.files[trials.impedance_set[t]], int(trials.rows[t])]
+            base += [_fmt_value(trials.hparams[k][t]) for k in keys]
+            for s in splits:
+                for m in METRICS:
+                    table_rows.append(base + [s, m, repr(float(per[s][m][t]))])
+        pts = []
+        for i, hp in enumerate(points):
+            mask = rec["point"] == i
+            sub = {k: v[mask] for k, v in rec.items()}
+            entry = {"label": point_label(hp), "hparams": {k: np.asarray(v).tolist() for k, v in hp.items()},
+                     "trials": [int(x) for x in np.flatnonzero(mask)]}
+            for s in splits:
+                entry[s] = metrics.summary(sub, s)
+            pts.append(entry)
+        summary["groups"][g.id] = {"algo": g.algo, "task": g.task, "points": pts, "timing": timing,
+                                   **({"variant": g.variant} if spec.variants else {})}
+    buf = _io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["group"] + (["variant"] if spec.variants else []) +
+               ["algo", "task", "trial", "seed", "impedance_file", "row", *keys, "split", "metric", "value"])
+    w.writerows(table_rows)
+    io.atomic_write_text(out / "results.csv", buf.getvalue())
+    if compute_s is not None:
+        summary["compute_s"] = compute_s
+    summary["provenance"] = provenance.record()
+    store.write_json(out / "summary.json", summary)
+    shutil.rmtree(out / "groups", ignore_errors=True)  # checkpoints and shards: all merged now
+    return summary
+
+
+def read_results(path) -> list[dict]:
+    """results.csv as a list of row dicts (value as float)."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        r["value"] = float(r["value"])
+    return rows
+
+
+def report_runs(d) -> dict:
+    """A finished run or sweep folder as `hpcjax report` reads it: {label: (summary in the run
+    format, records)}; a sweep gives one entry per group and hyper-parameter point."""
+    d = Path(d)
+    if not (d / "sweep.json").is_file():
+        return {d.name: (io.read_summary(d), store.load_records(d / "records.npz"))}
+    summ = io.read_summary(d, "sweep")
+    if not isinstance(summ.get("groups"), dict):
+        raise ValueError(f"{d / 'summary.json'}: not a sweep summary (no 'groups')")
+    runs = {}
+    for gid, g in summ["groups"].items():
+        rec = store.load_records(d / "records" / f"{gid}.npz")
+        for i, p in enumerate(g["points"]):
+            mask = rec["point"] == i
+            label = f"{d.name}:{gid}" + (f" {p['label']}" if p["label"] else "")
+            part = {k: p[k] for k in ("train", "eval") if k in p}
+            runs[label] = ({g["algo"]: {**part, "task": g["task"]}}, {k: v[mask] for k, v in rec.items()})
+    return runs

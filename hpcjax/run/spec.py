@@ -1,0 +1,735 @@
+"""What to run, checked: a `Spec` of groups (algorithm x task [x variant]), each a batch of
+trials = hyper-parameter point x seed x initial impedance (outer to inner).
+
+The three commands build a Spec here and nowhere else: `hpcjax train` from its flags
+(`for_train`), `hpcjax reproduce` from a protocol file (`for_protocol`), `hpcjax sweep` from a
+grid file (`for_sweep`). This module is the only validator: every key, value and path is
+checked before anything is written or compiled, and a ValueError names what is wrong.
+
+Config files (JSON or TOML) hold nested overrides of TrialConfig over a learning protocol
+(`learn` and `sim` sub-tables for the learner and the simulator); unknown keys are refused by
+name. A grid key must be a traced field (a hyper-parameter that varies inside one vmap) that
+every algorithm of the spec reads (`Algorithm.reads`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from hpcjax.io import flatten
+
+DEFAULT_EVAL_STEPS = 50
+DEFAULT_CHUNK = 25
+SWEEP_KEYS = ("name", "algos", "tasks", "seeds", "steps", "chunk", "checkpoint_every", "eval_steps", "protocol",
+              "config", "impedances", "grid", "variants")
+IMPEDANCE_KEYS = ("file", "rows")
+PROTOCOL_SCHEMA = {
+    "trials": {
+        "impedances": (str, True), "rows": (str, False), "seeds": (int, True), "seed0": (int, False),
+        "steps": (int, True), "chunk": (int, False), "eval_steps": (int, True), "eval_seeds": (int, False),
+        "training_config": (str, False), "protocol": (str, False),
+    },
+    "benchmark": {"task": (str, True), "algorithms": (list, True), "reference": (str, False)},
+    "reliability": {"algorithm": (str, True), "tasks": (list, True)},
+}
+PROTOCOL_SECTIONS = ("trials", "benchmark")
+
+
+# ----------------------------------------------------------------------------- the spec
+
+
+@dataclasses.dataclass
+class ImpedanceSet:
+    file: Path
+    rows: list
+    table: np.ndarray  # (len(rows), 12), the selected rows
+    name: str = ""  # the file as the user named it (train and reproduce record this)
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+    """One (algorithm, task[, variant]) batch of trials: one row of the work list."""
+
+    id: str
+    algo: str
+    task: str
+    variant: str | None = None
+
+
+@dataclasses.dataclass
+class Spec:
+    """What to run. `layout` says where results go (hpcjax.run.store): "run" (one group in
+    `out` itself: `hpcjax train`), "studies" (each group in out/<group id>: `hpcjax reproduce`)
+    or "sweep" (out/records/<group>.npz, results.csv). `task_input` says how the task enters
+    the compiled program: "constant" (one program per group) or "traced" (the groups of one
+    algorithm share a program and the task is an argument: a sweep)."""
+
+    name: str
+    layout: str
+    groups: list  # [Group]
+    seeds: list
+    impedances: list  # [ImpedanceSet]
+    steps: int
+    chunk: int
+    checkpoint_every: int
+    eval_steps: int
+    cfg: object  # TrialConfig (steps set); a group's variant may replace it
+    grid: dict = dataclasses.field(default_factory=dict)  # key -> (n_values, *shape) array, file order
+    variants: dict = dataclasses.field(default_factory=dict)  # name -> TrialConfig
+    task_input: str = "constant"
+    paper: dict | None = None  # reproduce: benchmark, reliability, eval_seeds, ... (hpcjax.report)
+    fingerprint: dict | None = None  # what a resume must match; None: to_dict()
+
+    @property
+    def algos(self) -> list[str]:
+        return list(dict.fromkeys(g.algo for g in self.groups))
+
+    @property
+    def tasks(self) -> list[str]:
+        return list(dict.fromkeys(g.task for g in self.groups))
+
+    def cfg_for(self, group: Group):
+        """The TrialConfig of a group, task set."""
+        from hpcjax.sim import tasks
+
+        base = self.cfg if group.variant is None else self.variants[group.variant]
+        return base.replace(task=tasks.get(group.task))
+
+    def group(self, gid: str) -> Group:
+        return next(g for g in self.groups if g.id == gid)
+
+    def points(self) -> list[dict]:
+        """The hyper-parameter points (the product of the grid's axes, last key fastest)."""
+        keys = list(self.grid)
+        return [dict(zip(keys, vals)) for vals in itertools.product(*(list(self.grid[k]) for k in keys))]
+
+    def trials(self) -> "Trials":
+        pts = self.points()
+        rows = [(s, r) for s, imp in enumerate(self.impedances) for r in range(len(imp.rows))]
+        idx = [(p, seed, s, r) for p in range(len(pts)) for seed in self.seeds for s, r in rows]
+        return Trials(
+            point=np.array([i[0] for i in idx], dtype=np.int64),
+            seeds=np.array([i[1] for i in idx], dtype=np.int64),
+            impedance_set=np.array([i[2] for i in idx], dtype=np.int64),
+            rows=np.array([self.impedances[s].rows[r] for _, _, s, r in idx], dtype=np.int64),
+            inits=np.stack([self.impedances[s].table[r] for _, _, s, r in idx]).astype(np.float64),
+            hparams={k: np.stack([np.asarray(pts[p][k]) for p, _, _, _ in idx]) for k in self.grid},
+            files=[str(imp.file) for imp in self.impedances],
+        )
+
+    def group_meta(self, group: Group) -> dict:
+        """What a run folder's config.json records of one group; a resume must match it."""
+        from hpcjax.run.store import config_dict
+
+        imp = self.impedances[0]
+        return json.loads(json.dumps({
+            "algo": group.algo, "task": group.task, "seeds": sorted(self.seeds), "impedances": imp.name or str(imp.file),
+            "rows": [int(r) for r in imp.rows], "steps": self.steps, "chunk_steps": self.chunk,
+            "eval_steps": self.eval_steps, "config": config_dict(self.cfg_for(group)),
+        }))
+
+    def to_dict(self) -> dict:
+        """JSON view of the whole spec that a resume must match (the base config fully resolved)."""
+        if self.fingerprint is not None:
+            return self.fingerprint
+        from hpcjax.run.store import config_dict
+
+        return json.loads(json.dumps({
+            "name": self.name, "algos": self.algos, "tasks": self.tasks, "seeds": self.seeds,
+            "steps": self.steps, "chunk": self.chunk, "checkpoint_every": self.checkpoint_every,
+            "eval_steps": self.eval_steps,
+            "impedances": [{"file": str(i.file), "rows": [int(r) for r in i.rows]} for i in self.impedances],
+            "grid": {k: v.tolist() for k, v in self.grid.items()},
+            "config": config_dict(self.cfg),
+            **({"variants": {k: config_dict(c) for k, c in self.variants.items()}} if self.variants else {}),
+        }))
+
+
+@dataclasses.dataclass
+class Trials:
+    """The trial layout shared by every group: trial t = (point[t], seeds[t], impedance row)."""
+
+    point: np.ndarray
+    seeds: np.ndarray
+    impedance_set: np.ndarray
+    rows: np.ndarray
+    inits: np.ndarray
+    hparams: dict  # key -> (T, *shape)
+    files: list
+
+    def __len__(self):
+        return len(self.seeds)
+
+    def keys(self):
+        """The trials' PRNG keys, PRNGKey(seed) each."""
+        import jax
+        import jax.numpy as jnp
+
+        return jax.vmap(jax.random.PRNGKey)(jnp.asarray(self.seeds))
+
+    def select(self, sel) -> "Trials":
+        return Trials(point=self.point[sel], seeds=self.seeds[sel], impedance_set=self.impedance_set[sel],
+                      rows=self.rows[sel], inits=self.inits[sel], hparams={k: v[sel] for k, v in self.hparams.items()},
+                      files=self.files)
+
+    def extra(self, sel=slice(None)) -> dict:
+        """What a sweep's records file holds beyond the trial layout (store.save_records)."""
+        idx = np.arange(len(self))[sel]
+        out = {"trial": idx, "point": self.point[sel], "impedance_set": self.impedance_set[sel],
+               "impedance_file": np.array(self.files, dtype=str)[self.impedance_set[sel]]}
+        out.update({f"hp_{k}": v[sel] for k, v in self.hparams.items()})
+        return out
+
+
+def batch(seeds, inits, rows=None) -> Trials:
+    """Trials of seeds x initial impedances (seed-major) with no grid: the Python API's batch."""
+    seeds = np.asarray(list(seeds), dtype=np.int64)
+    inits = np.asarray(inits, dtype=np.float64)
+    rows = np.arange(len(inits)) if rows is None else np.asarray(rows, dtype=np.int64)
+    s, r = np.meshgrid(seeds, np.arange(len(inits)), indexing="ij")
+    n = s.size
+    return Trials(point=np.zeros(n, np.int64), seeds=s.ravel(), impedance_set=np.zeros(n, np.int64),
+                  rows=rows[r.ravel()], inits=inits[r.ravel()], hparams={}, files=[""])
+
+
+# ----------------------------------------------------------------------------- configs
+
+
+def _apply(obj, overrides: dict, where: str):
+    fields = {f.name: f for f in dataclasses.fields(obj)}
+    changes = {}
+    for k, v in overrides.items():
+        if k not in fields:
+            raise ValueError(f"config: unknown key {where}{k!r}; valid: {', '.join(sorted(fields))}")
+        cur = getattr(obj, k)
+        if dataclasses.is_dataclass(cur):
+            if not isinstance(v, dict):
+                raise ValueError(f"config: {where}{k} must be a table")
+            changes[k] = _apply(cur, v, f"{where}{k}.")
+            continue
+        shape = np.shape(cur)
+        try:
+            arr = np.asarray(v, dtype=np.float64)
+        except (TypeError, ValueError):
+            if isinstance(cur, str) and isinstance(v, str):
+                changes[k] = v
+                continue
+            raise ValueError(f"config: {where}{k} must be numeric, got {v!r}") from None
+        if arr.shape != shape:
+            raise ValueError(f"config: {where}{k} must have shape {shape}, got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"config: {where}{k} must be finite")
+        if isinstance(cur, bool):
+            changes[k] = bool(v)
+        elif isinstance(cur, int) and not isinstance(cur, bool):
+            if float(v) != math.floor(float(v)) or float(v) < 1:
+                raise ValueError(f"config: {where}{k} must be a positive integer")
+            changes[k] = int(v)
+        elif shape:
+            changes[k] = arr
+        else:
+            changes[k] = float(v)
+    return obj.replace(**changes)
+
+
+def config_from_dict(data: dict, base=None):
+    """TrialConfig: `data`'s nested keys over `base` (default TrialConfig(), protocol authors)."""
+    from hpcjax.train.trial import TrialConfig
+
+    return _apply(base or TrialConfig(), data, "")
+
+
+def _read_table(path: Path, what: str) -> dict:
+    """A TOML (or JSON) file as a table; ValueError naming the file when missing or malformed."""
+    if not path.is_file():
+        raise ValueError(f"{what} not found: {path}")
+    try:
+        text = path.read_text()
+        data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: malformed {what} ({e})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: the {what} must be a table of keys")
+    return data
+
+
+def load_config(path, base=None):
+    """The config file's keys over `base` (default TrialConfig(), protocol `authors`)."""
+    if path is None:
+        return config_from_dict({}, base)
+    return config_from_dict(_read_table(Path(path), "config file"), base)
+
+
+def protocol_config(name, config=None, base_dir: Path = Path("."), where: str = "config"):
+    """TrialConfig of learning protocol `name` with `config` (a file path, relative to
+    base_dir, or a table of overrides) over it; the rule switches checked."""
+    from hpcjax.train import protocol as protocols
+    from hpcjax.train import trial
+
+    if not isinstance(name, str) or name not in protocols.PROTOCOLS:
+        raise ValueError(f"protocol must be one of {', '.join(protocols.PROTOCOLS)}, got {name!r}")
+    base = protocols.config(name)
+    if config is None:
+        data = {}
+    elif isinstance(config, (str, Path)):
+        path = Path(config).expanduser()
+        data = _read_table(path if path.is_absolute() else base_dir / path, "config file")
+    elif isinstance(config, dict):
+        data = config
+    else:
+        raise ValueError(f"{where} must be a path or a table of overrides, got {config!r}")
+    for k in ("task", "steps"):
+        if k in data:
+            raise ValueError(f"{where} key {k!r} is set by the command's own {'tasks' if k == 'task' else 'steps'} setting")
+    cfg = config_from_dict(data, base)
+    trial.check_rules(cfg)
+    return cfg
+
+
+# ----------------------------------------------------------------------------- grid keys
+
+
+def _fields(obj) -> dict:
+    return {f.name: f for f in dataclasses.fields(obj)}
+
+
+def traced_keys(cfg=None) -> dict[str, tuple]:
+    """Every grid key a sweep accepts -> the shape of one value: TrialConfig's traced leaves
+    (pytree_node=True) outside `task`, which is its own axis."""
+    from hpcjax.train.trial import TrialConfig
+
+    out = {}
+
+    def walk(obj, prefix):
+        for name, f in _fields(obj).items():
+            v = getattr(obj, name)
+            if not f.metadata.get("pytree_node", True) or (not prefix and name == "task"):
+                continue
+            if dataclasses.is_dataclass(v):
+                walk(v, f"{prefix}{name}.")
+            else:
+                out[f"{prefix}{name}"] = np.shape(v)
+
+    walk(cfg if cfg is not None else TrialConfig(), "")
+    return out
+
+
+def check_key(cfg, key: str, algos=()):
+    """The default value at `key`, or ValueError naming the key and why it cannot be swept:
+    unknown, static, a table, the task, or a learner field that one of `algos` does not read."""
+    from hpcjax.learn import registry
+
+    parts = key.split(".")
+    if parts[0] == "task":
+        raise ValueError(f"grid: {key!r}: the task is its own axis (tasks = [...]), not a hyper-parameter")
+    obj, where = cfg, ""
+    for part in parts:
+        if not dataclasses.is_dataclass(obj):
+            raise ValueError(f"grid: unknown key {key!r}: {where.rstrip('.')} is a value, not a table")
+        fields = _fields(obj)
+        if part not in fields:
+            traced = sorted(k[len(where):] for k in traced_keys(cfg) if k.startswith(where) and "." not in k[len(where):])
+            raise ValueError(f"grid: unknown key {key!r} (no field {part!r} in {where.rstrip('.') or 'the config'}; "
+                             f"traced fields there: {', '.join(traced)})")
+        if not fields[part].metadata.get("pytree_node", True):
+            raise ValueError(f"grid: {key!r} is not traced (a static field: it shapes the compiled program, so it "
+                             f"cannot vary inside one vmap); set it for the whole sweep in `config`")
+        obj, where = getattr(obj, part), f"{where}{part}."
+    if dataclasses.is_dataclass(obj):
+        raise ValueError(f"grid: {key!r} is a table; name one of its fields, e.g. {key}.{next(iter(_fields(obj)))}")
+    if parts[0] == "learn" and len(parts) == 2:
+        for name in algos:
+            algo = registry.get(name)
+            if parts[1] not in algo.reads:
+                own = sorted(f"learn.{k}" for k in algo.reads)
+                raise ValueError(f"grid: {key!r} is not read by algorithm {name!r}, so sweeping it would change "
+                                 f"nothing; {name} reads {', '.join(own)}")
+    return obj
+
+
+def _not_numeric(v) -> bool:
+    if isinstance(v, list):
+        return any(_not_numeric(x) for x in v)
+    return isinstance(v, bool) or not isinstance(v, (int, float))
+
+
+def _grid_values(key: str, default, values) -> np.ndarray:
+    if not isinstance(values, list):
+        raise ValueError(f"grid: {key!r} must be a list of values (an axis), got {values!r}")
+    if not values:
+        raise ValueError(f"grid: {key!r} is an empty axis")
+    shape = np.shape(default)
+    is_int = isinstance(default, int) and not isinstance(default, bool)
+    out = []
+    for v in values:
+        if _not_numeric(v):
+            raise ValueError(f"grid: {key!r} values must be numeric, got {v!r}")
+        a = np.asarray(v, dtype=np.float64)
+        if a.shape != shape:
+            raise ValueError(f"grid: {key!r} values must each have shape {shape}, got {a.shape} ({v!r})")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"grid: {key!r} values must be finite, got {v!r}")
+        if is_int and np.any((a != np.floor(a)) | (a < 0)):
+            raise ValueError(f"grid: {key!r} takes non-negative integers, got {v!r}")
+        out.append(a.astype(np.int64) if is_int else a)
+    arr = np.stack(out)
+    if len({a.tobytes() for a in arr}) < len(arr):
+        raise ValueError(f"grid: {key!r} repeats a value")
+    return arr
+
+
+def apply_hparams(cfg, hp: dict):
+    """cfg with each dotted key replaced by its (per-trial, possibly traced) value."""
+
+    def put(obj, parts, v):
+        if len(parts) == 1:
+            return obj.replace(**{parts[0]: v})
+        return obj.replace(**{parts[0]: put(getattr(obj, parts[0]), parts[1:], v)})
+
+    for k, v in hp.items():
+        cfg = put(cfg, k.split("."), v)
+    return cfg
+
+
+# ----------------------------------------------------------------------------- values
+
+
+def _count(v, what: str, minimum: int = 1) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+        raise ValueError(f"{what} must be an integer >= {minimum}, got {v!r}")
+    return v
+
+
+def default_chunk(steps: int, want: int = DEFAULT_CHUNK) -> int:
+    """The largest divisor of `steps` not above `want`: every chunk has the same length."""
+    return max(d for d in range(1, min(want, steps) + 1) if steps % d == 0)
+
+
+def _names(v, what: str, check) -> list[str]:
+    if v is None:
+        raise ValueError(f"{what} is required (a list)")
+    if isinstance(v, str):
+        v = [v]
+    if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+        raise ValueError(f"{what} must be a list of names, got {v!r}")
+    if not v:
+        raise ValueError(f"{what} is an empty axis")
+    if len(set(v)) < len(v):
+        raise ValueError(f"{what} repeats a name")
+    for x in v:
+        check(x)
+    return list(v)
+
+
+def seeds_from(v, what: str = "sweep: 'seeds'") -> list[int]:
+    """A seed axis: a list of integers, or {first = F, count = N}."""
+    if isinstance(v, dict):
+        unknown = sorted(set(v) - {"first", "count"})
+        if unknown:
+            raise ValueError(f"sweep: unknown key seeds.{unknown[0]}; valid: count, first")
+        first, count = v.get("first", 0), v.get("count")
+        if isinstance(count, bool) or not isinstance(count, int) or isinstance(first, bool) or not isinstance(first, int):
+            raise ValueError("sweep: seeds = {first = F, count = N} takes integers")
+        if count < 1:
+            raise ValueError(f"{what} is an empty axis (count < 1)")
+        v = list(range(first, first + count))
+    if v is None:
+        raise ValueError(f"{what} is required (a list, or {{first = 0, count = N}})")
+    if not isinstance(v, list) or not all(isinstance(s, int) and not isinstance(s, bool) for s in v):
+        raise ValueError(f"{what} must be a list of integers, got {v!r}")
+    if not v:
+        raise ValueError(f"{what} is an empty axis")
+    if len(set(v)) < len(v):
+        raise ValueError(f"{what} repeats a seed")
+    if any(s < 0 or s >= 2**32 for s in v):
+        raise ValueError("seeds must lie in 0 .. 2**32 - 1")
+    return list(v)
+
+
+def _rows(rows, n: int) -> list[int]:
+    from hpcjax import io
+
+    if rows is None or isinstance(rows, str):
+        return io.parse_rows(rows, n)
+    if isinstance(rows, int) and not isinstance(rows, bool):
+        return io.parse_rows(str(rows), n)
+    if isinstance(rows, list) and all(isinstance(r, int) and not isinstance(r, bool) for r in rows):
+        if not rows:
+            raise ValueError("rows [] select no row (an empty axis)")
+        bad = [r for r in rows if not 0 <= r < n]
+        if bad:
+            raise ValueError(f"rows {bad} out of range: the file has rows 0..{n - 1}")
+        return list(rows)
+    raise ValueError(f"rows must be 'A:B', 'A,B,C' or a list of integers, got {rows!r}")
+
+
+def impedance_set(path: Path, rows, name: str = "") -> ImpedanceSet:
+    from hpcjax import io
+
+    table = io.read_impedance_csv(path)
+    rows = _rows(rows, len(table))
+    return ImpedanceSet(file=path, rows=rows, table=table[rows], name=name)
+
+
+def _impedance_sets(v, base_dir: Path) -> list[ImpedanceSet]:
+    from hpcjax import io
+
+    if v is None:
+        raise ValueError("sweep: 'impedances' is required ({file = ..., rows = ...} or a list of them)")
+    sets = v if isinstance(v, list) else [v]
+    if not sets:
+        raise ValueError("sweep: 'impedances' is an empty axis")
+    out, seen = [], set()
+    for i, s in enumerate(sets):
+        where = f"impedances[{i}]"
+        if not isinstance(s, dict):
+            raise ValueError(f"sweep: {where} must be a table with file (and rows)")
+        unknown = sorted(set(s) - set(IMPEDANCE_KEYS))
+        if unknown:
+            raise ValueError(f"sweep: unknown key {where}.{unknown[0]}; valid: {', '.join(IMPEDANCE_KEYS)}")
+        if not isinstance(s.get("file"), str):
+            raise ValueError(f"sweep: {where}.file is required (a CSV path, relative to the sweep file)")
+        path = Path(s["file"]).expanduser()
+        path = (path if path.is_absolute() else base_dir / path).resolve()
+        table = io.read_impedance_csv(path)
+        try:
+            rows = _rows(s.get("rows"), len(table))
+        except ValueError as e:
+            raise ValueError(f"sweep: {where}.rows: {e} ({path})") from None
+        imp = ImpedanceSet(file=path, rows=rows, table=table[rows])
+        for r in imp.rows:
+            if (path, r) in seen:
+                raise ValueError(f"sweep: {where}.rows: row {r} of {path} is listed twice")
+            seen.add((path, r))
+        out.append(imp)
+    return out
+
+
+# ----------------------------------------------------------------------------- builders
+
+
+def for_train(*, algo: str, task: str, impedances, rows=None, seeds: int = 4, seed0: int = 0, steps: int = 300,
+              chunk: int = DEFAULT_CHUNK, checkpoint_every: int = 1, eval_steps: int = DEFAULT_EVAL_STEPS,
+              protocol: str = "authors", config=None) -> Spec:
+    """`hpcjax train`: one algorithm on one task, seeds x the rows of one impedance file."""
+    from hpcjax.learn import registry
+    from hpcjax.sim import tasks
+
+    registry.get(algo)
+    tasks.get(task)
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise ValueError("--seeds must be >= 1")
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ValueError("--steps must be >= 1")
+    chunk = _count(chunk, "--chunk")
+    checkpoint_every = _count(checkpoint_every, "--checkpoint-every")
+    eval_steps = _count(eval_steps, "--eval-steps", minimum=0)
+    imp = impedance_set(Path(impedances), rows, name=str(impedances))
+    cfg = protocol_config(protocol, config, Path("."), "--config").replace(steps=steps)
+    return Spec(name=f"{algo}-{task}", layout="run", groups=[Group(f"{algo}-{task}", algo, task)],
+                seeds=list(range(seed0, seed0 + seeds)), impedances=[imp], steps=steps,
+                chunk=default_chunk(steps, chunk), checkpoint_every=checkpoint_every, eval_steps=eval_steps, cfg=cfg)
+
+
+def for_sweep(data, base_dir: Path = Path("."), name: str = "sweep") -> Spec:
+    """A sweep file's table (or its path): groups = [variant x] algorithm x task, all sharing one
+    trial layout; nothing is compiled."""
+    from hpcjax.learn import registry
+    from hpcjax.sim import tasks as tasks_mod
+
+    if isinstance(data, (str, Path)):
+        path = Path(data)
+        return for_sweep(_read_table(path, "sweep file"), path.resolve().parent, path.stem)
+    if not isinstance(data, dict):
+        raise ValueError("sweep: the spec must be a table of keys")
+    unknown = [k for k in data if k not in SWEEP_KEYS]
+    if unknown:
+        raise ValueError(f"sweep: unknown key {unknown[0]!r}; valid: {', '.join(SWEEP_KEYS)}")
+    algos = _names(data.get("algos"), "sweep: 'algos'", registry.get)
+    tasks = _names(data.get("tasks"), "sweep: 'tasks'", tasks_mod.get)
+    seeds = seeds_from(data.get("seeds"))
+    if "steps" not in data:
+        raise ValueError("sweep: 'steps' is required")
+    steps = _count(data["steps"], "sweep: 'steps'")
+    chunk = _count(data.get("chunk", default_chunk(steps)), "sweep: 'chunk'")
+    if steps % chunk:
+        raise ValueError(f"sweep: 'chunk' ({chunk}) must divide 'steps' ({steps})")
+    every = _count(data.get("checkpoint_every", 1), "sweep: 'checkpoint_every'")
+    eval_steps = _count(data.get("eval_steps", DEFAULT_EVAL_STEPS), "sweep: 'eval_steps'", minimum=0)
+    impedances = _impedance_sets(data.get("impedances"), base_dir)
+    try:
+        cfg = protocol_config(data.get("protocol", "authors"), data.get("config"), base_dir, "sweep: config")
+    except ValueError as e:
+        raise ValueError(str(e) if str(e).startswith(("sweep", "config", "/")) else f"sweep: {e}") from None
+    cfg = cfg.replace(steps=steps)
+    variants = _variants(data.get("variants"), cfg)
+    grid_in = data.get("grid", {})
+    if not isinstance(grid_in, dict):
+        raise ValueError("sweep: 'grid' must be a table of key = [values]")
+    grid = {k: _grid_values(k, check_key(cfg, k, algos), v) for k, v in flatten(grid_in).items()}
+    for vcfg in variants.values():
+        for k in grid:
+            check_key(vcfg, k, algos)
+    nm = data.get("name", name)
+    if not isinstance(nm, str) or not nm:
+        raise ValueError("sweep: 'name' must be a non-empty string")
+    if variants:
+        groups = [Group(f"{v}-{a}-{t}", a, t, v) for v in variants for a in algos for t in tasks]
+    else:
+        groups = [Group(f"{a}-{t}", a, t) for a in algos for t in tasks]
+    return Spec(name=nm, layout="sweep", groups=groups, seeds=seeds, impedances=impedances, steps=steps, chunk=chunk,
+                checkpoint_every=every, eval_steps=eval_steps, cfg=cfg, grid=grid, variants=variants,
+                task_input="traced")
+
+
+def _variants(v, cfg) -> dict:
+    """[variants] NAME = {dotted key = value, ...}: each a config over the base (static switches
+    too: every variant compiles its own programs). Names must be distinct group-id prefixes."""
+    from hpcjax.train import protocol as protocols
+    from hpcjax.train import trial
+
+    if v is None:
+        return {}
+    if not isinstance(v, dict) or not v:
+        raise ValueError("sweep: 'variants' must be a table of NAME = {key = value, ...}")
+    out = {}
+    for name, over in v.items():
+        if not name or not all(c.isalnum() or c in "_." for c in name):
+            raise ValueError(f"sweep: variant name {name!r}: use letters, digits, '_' and '.'")
+        if not isinstance(over, dict):
+            raise ValueError(f"sweep: variants.{name} must be a table of config keys")
+        flat = flatten(over)
+        for k in ("task", "steps"):
+            if k in flat:
+                raise ValueError(f"sweep: variants.{name}.{k}: set by the sweep's own {'tasks' if k == 'task' else 'steps'} key")
+        try:
+            vcfg = config_from_dict(protocols.nested(flat), cfg)
+            trial.check_rules(vcfg)
+        except ValueError as e:
+            raise ValueError(f"sweep: variants.{name}: {e}") from None
+        out[name] = vcfg
+    return out
+
+
+def _check_section(data, where: str, path) -> dict:
+    """Keys of one protocol section against PROTOCOL_SCHEMA: unknown, missing and mistyped keys
+    refused by name."""
+    schema = PROTOCOL_SCHEMA[where]
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: [{where}] must be a table")
+    unknown = sorted(set(data) - set(schema))
+    if unknown:
+        raise ValueError(f"{path}: unknown key(s) {', '.join(f'[{where}].{k}' for k in unknown)}; "
+                         f"valid: {', '.join(sorted(schema))}")
+    for k, (typ, required) in schema.items():
+        if k not in data:
+            if required:
+                raise ValueError(f"{path}: missing [{where}].{k}")
+            continue
+        v = data[k]
+        if typ is int and (isinstance(v, bool) or not isinstance(v, int)):
+            raise ValueError(f"{path}: [{where}].{k} must be an integer, got {v!r}")
+        if typ is str and not isinstance(v, str):
+            raise ValueError(f"{path}: [{where}].{k} must be a string, got {v!r}")
+        if typ is list and (not isinstance(v, list) or not v or not all(isinstance(x, str) for x in v)):
+            raise ValueError(f"{path}: [{where}].{k} must be a non-empty list of names, got {v!r}")
+        if typ is list and len(set(v)) != len(v):
+            raise ValueError(f"{path}: [{where}].{k} names an entry twice: {v!r}")
+    return data
+
+
+def _rows_text(rows) -> str:
+    if rows == list(range(rows[0], rows[-1] + 1)) and len(rows) > 1:
+        return f"{rows[0]}–{rows[-1]}"
+    return ", ".join(map(str, rows))
+
+
+def for_protocol(path) -> Spec:
+    """`hpcjax reproduce`: the benchmark (algorithms on one task) and the reliability study (one
+    algorithm on further tasks) of a protocol file, each (algorithm, task) a study in its own
+    folder. Relative paths are relative to the protocol file's folder."""
+    from hpcjax.learn import registry
+    from hpcjax.sim import tasks
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"protocol file not found: {path}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path}: malformed TOML ({e})") from None
+    unknown = sorted(set(data) - set(PROTOCOL_SCHEMA))
+    if unknown:
+        raise ValueError(f"{path}: unknown section(s) {', '.join(unknown)}; valid: {', '.join(PROTOCOL_SCHEMA)}")
+    for s in PROTOCOL_SECTIONS:
+        if s not in data:
+            raise ValueError(f"{path}: missing section [{s}]")
+    tr = _check_section(data["trials"], "trials", path)
+    bench = _check_section(data["benchmark"], "benchmark", path)
+    rel = _check_section(data["reliability"], "reliability", path) if "reliability" in data else None
+    for k in ("seeds", "steps", "eval_steps"):
+        if tr[k] < 1:
+            raise ValueError(f"{path}: [trials].{k} must be >= 1, got {tr[k]}")
+    eval_seeds = tr.get("eval_seeds", tr["seeds"])
+    if not 1 <= eval_seeds <= tr["seeds"]:
+        raise ValueError(f"{path}: [trials].eval_seeds must be within 1..seeds ({tr['seeds']}), got {eval_seeds}")
+    if tr.get("chunk", 1) < 1 or tr.get("seed0", 0) < 0:
+        raise ValueError(f"{path}: [trials].chunk must be >= 1 and seed0 >= 0")
+
+    algos = [registry.get(a).name for a in bench["algorithms"]]
+    reference = bench.get("reference", algos[0])
+    if reference not in algos:
+        raise ValueError(f"{path}: [benchmark].reference {reference!r} is not among [benchmark].algorithms {algos}")
+    tasks.get(bench["task"])
+    groups = [Group(f"{bench['task']}_{a}", a, bench["task"]) for a in algos]
+    if rel is not None:
+        registry.get(rel["algorithm"])
+        for t in rel["tasks"]:
+            tasks.get(t)
+            if t == bench["task"] and rel["algorithm"] in algos:
+                continue  # the benchmark already has this study
+            groups.append(Group(f"{t}_{rel['algorithm']}", rel["algorithm"], t))
+
+    base = path.parent
+    imp_path = (base / tr["impedances"]).resolve()
+    if not imp_path.is_file():
+        raise ValueError(
+            f"impedance file not found: {imp_path} (named by [trials].impedances = {tr['impedances']!r} in {path}, "
+            f"relative to that file's folder). The paper's ±10 % set is not part of this project; it is read from "
+            f"shared/reference beside it. For a run on the project's own set use `hpcjax reproduce --quick`.")
+    imp = impedance_set(imp_path, tr.get("rows"), name=tr["impedances"])
+    cfg = protocol_config(tr.get("protocol", "authors"), tr.get("training_config"), base, "[trials].training_config")
+    if cfg.score == "authors" and tr["eval_steps"] < 10:
+        raise ValueError(f"{path}: the protocol reads success from the evaluation pass (score = 'authors'); "
+                         f"[trials].eval_steps must be >= 10, got {tr['eval_steps']}")
+    from hpcjax.run.store import config_dict
+
+    seeds = list(range(tr.get("seed0", 0), tr.get("seed0", 0) + tr["seeds"]))
+    chunk = default_chunk(tr["steps"], tr.get("chunk", DEFAULT_CHUNK))
+    cfg = cfg.replace(steps=tr["steps"])
+    benchmark = {"task": bench["task"], "algorithms": algos, "reference": reference}
+    reliability = None if rel is None else {"algorithm": rel["algorithm"], "tasks": rel["tasks"]}
+    fingerprint = json.loads(json.dumps({
+        "trials": {
+            "impedances": tr["impedances"],
+            "impedances_sha256": hashlib.sha256(np.ascontiguousarray(imp.table).tobytes()).hexdigest(),
+            "rows": imp.rows, "seeds": seeds, "steps": tr["steps"], "chunk_steps": chunk,
+            "eval_steps": tr["eval_steps"], "eval_seeds": eval_seeds,
+        },
+        "training": config_dict(cfg),
+        "benchmark": benchmark,
+        "reliability": reliability,
+        "studies": [g.id for g in groups],
+    }))
+    paper = {"path": path, "benchmark": benchmark, "reliability": reliability, "eval_seeds": eval_seeds,
+             "impedances_name": Path(tr["impedances"]).name, "rows_text": _rows_text(imp.rows)}
+    return Spec(name=path.stem, layout="studies", groups=groups, seeds=seeds, impedances=[imp], steps=tr["steps"],
+                chunk=chunk, checkpoint_every=1, eval_steps=tr["eval_steps"], cfg=cfg, paper=paper,
+                fingerprint=fingerprint)
