@@ -12,7 +12,8 @@ from flax import struct
 
 from hpcjax.control import fsic
 from hpcjax.gait import safety
-from hpcjax.gait.features import KneeFeatures, knee_features
+from hpcjax.gait import features
+from hpcjax.gait.features import KneeFeatures
 from hpcjax.sim import dynamics
 from hpcjax.sim.model import PLATFORM_TOP, Walker
 from hpcjax.sim.tasks import Task
@@ -70,6 +71,16 @@ class Gait:
     valid: jnp.ndarray
     fell: jnp.ndarray
     finite: jnp.ndarray
+    invalid_reason: jnp.ndarray  # int32: VALID, or why not (NONFINITE > FELL > INCOMPLETE > DEGENERATE)
+
+
+# Gait.invalid_reason codes, the first that applies in this order.
+VALID = 0
+NONFINITE = 1  # the state went NaN/inf
+FELL = 2  # pelvis below SimConfig.fall_height
+INCOMPLETE = 3  # a transition list not 9-10 long, an empty peak window or a missing step peak
+DEGENERATE = 4  # a phase of the analysed cycles shorter than features.MIN_PHASE_S
+INVALID_REASONS = ("valid", "nonfinite", "fell", "incomplete", "degenerate_phase")
 
 
 def human_amplitude(cfg: SimConfig, human_action):
@@ -134,21 +145,36 @@ def foot_x(trace: Trace):
     return 0.5 * (jnp.sin(hip) + jnp.sin(hip + knee))
 
 
-def gait_features(cfg: SimConfig, trace: Trace, key=None) -> Gait:
-    fx = foot_x(trace)
-    ahead_r = fx[:, 1] - fx[:, 0]
-    last = (cfg.ticks - 1) * cfg.tick
-    ts = jnp.arange(int(last * cfg.feature_rate + 1e-9) + 1) / cfg.feature_rate
-    sample = lambda col: jnp.interp(ts, trace.t, trace.q[:, col])
-    pros = knee_features(trace.q[:, 3], trace.phase[:, 1], ahead_r, cfg.tick, ts, sample(3))
-    intact = knee_features(trace.q[:, 2], trace.phase[:, 0], -ahead_r, cfg.tick, ts, sample(2))
+def gait_features(cfg: SimConfig, trace: Trace, key=None, min_phase: float = features.MIN_PHASE_S) -> Gait:
+    """Features by the authors' rules (`hpcjax.gait.features`) on the angles sampled at
+    cfg.feature_rate over [0, cfg.duration] (661 samples at 300 Hz; the sample at t = duration,
+    one tick past the trace's last state, holds that state); a phase shorter than min_phase (s)
+    makes the gait invalid (reason DEGENERATE)."""
+    n = features.sample_count(cfg.duration, cfg.feature_rate)
+    ts = jnp.linspace(0.0, cfg.duration, n)
+    sample = lambda x: jnp.interp(ts, trace.t, x)
+    knee_l, knee_r = sample(trace.q[:, 2]), sample(trace.q[:, 3])
+    hip_l, hip_r = sample(trace.hip[:, 0]), sample(trace.hip[:, 1])
+    foot = lambda hip, knee: 0.5 * (jnp.sin(hip) + jnp.sin(hip + knee))
+    step_l, step_r, step_ok = features.step_lengths(foot(hip_l, knee_l), foot(hip_r, knee_r))
+    tr_r, len_r = features.transition_list(trace.phase[:, 1], cfg.tick)
+    tr_l, len_l = features.transition_list(trace.phase[:, 0], cfg.tick)
+    pros = features.knee_features(knee_r, tr_r, len_r, cfg.duration, "prosthetic", min_phase)
+    intact = features.knee_features(knee_l, tr_l, len_l, cfg.duration, "intact", min_phase)
+    pros = pros.replace(step=step_r)
+    intact = intact.replace(step=step_l)
     dp = jnp.degrees(pros.peak - intact.peak)
     if key is not None:
         dp = dp + cfg.sensor_noise_deg * jax.random.normal(key, (4,), dp.dtype)
     dd = pros.duration - intact.duration
     finite = jnp.all(jnp.isfinite(trace.q))
     fell = jnp.min(jnp.where(jnp.isfinite(trace.q[:, 1]), trace.q[:, 1], -jnp.inf)) < cfg.fall_height
-    valid = finite & ~fell & pros.complete & intact.complete
+    complete = pros.complete & intact.complete & step_ok
+    degenerate = pros.degenerate | intact.degenerate
+    reason = jnp.select(
+        [~finite, fell, ~complete, degenerate], [NONFINITE, FELL, INCOMPLETE, DEGENERATE], VALID
+    ).astype(jnp.int32)
+    valid = reason == VALID
     st = jnp.where(valid, safety.status(cfg.bounds, dp, dd), -1)
     cost = jnp.where(valid, safety.phase_cost(cfg.bounds, dp, dd), 1.0)
     return Gait(
@@ -165,6 +191,7 @@ def gait_features(cfg: SimConfig, trace: Trace, key=None) -> Gait:
         valid=valid,
         fell=fell,
         finite=finite,
+        invalid_reason=reason,
     )
 
 
