@@ -8,6 +8,7 @@ import numpy as np
 
 from hpcjax.control.fsic import PHASES
 from hpcjax.io import atomic_write_text, save_figure
+from hpcjax.sim.rollout import INVALID_REASONS
 
 PHASE_COLOURS = ("#d8e8f5", "#e3f1dc", "#fbe7d0", "#efdff2")
 
@@ -43,6 +44,9 @@ def gait_dict(g) -> dict:
     out["symmetry_index"] = {"stance": _f(g.stance_si), "step": _f(g.step_si)}
     out["fell"] = bool(g.fell)
     out["finite"] = bool(g.finite)
+    out["invalid_reason"] = INVALID_REASONS[int(g.invalid_reason)]
+    out["n_transitions"] = {n: int(k.n_transitions) for n, k in legs.items()}
+    out["shortest_phase_s"] = {n: _f(k.min_phase) for n, k in legs.items()}
     return out
 
 

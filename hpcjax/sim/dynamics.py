@@ -78,6 +78,44 @@ def ground(task: Task):
     return n, tv, jnp.stack([jnp.zeros(()), jnp.asarray(PLATFORM_TOP, jnp.float64)])
 
 
+def foot_centres(w: Walker, q, hip_angles):
+    """World positions (2, 2) of the foot-sphere centres [left, right]."""
+    p = jnp.stack([q[0], PLATFORM_TOP + q[1]])
+    out = []
+    for i in range(2):
+        knee = p + w.thigh_len * _u(hip_angles[i])
+        out.append(knee + w.foot_offset * _u(hip_angles[i] + q[2 + i]))
+    return jnp.stack(out)
+
+
+def foot_depth(w: Walker, task: Task, q, hip_angles):
+    """Penetration (m, positive into the platform, along its normal) of each foot sphere."""
+    n, _, o = ground(task)
+    return w.radius - (foot_centres(w, q, hip_angles) - o) @ n
+
+
+def initial_state(w: Walker, task: Task):
+    """(q0, v0) of an evaluation. On level ground (and with task.slope_start = 0) the walker's
+    own initial state. On a slope it is put into the slope frame as far as the model allows
+    (the hips are prescribed in the world frame, so the legs cannot be rotated): the pelvis
+    velocity is rotated by the slope, so the walker moves along the ramp with the level start's
+    speed towards the surface, and the pelvis is lifted (world vertical) until the deeper foot
+    sinks into the ramp exactly as deep as at the level start (28 mm), instead of the 97.5 mm
+    (84 N) of the level state placed on the 11.5 deg ramp. Both are exact no-ops at slope 0."""
+    q0, v0 = w.q0, w.v0
+    a = task.slope * task.slope_start
+    hip0 = hips(w, task, jnp.zeros(()), jnp.ones(2))[0]
+    level = Task(time_scale=task.time_scale, slope=jnp.zeros_like(jnp.asarray(task.slope)))
+    d_level = jnp.max(foot_depth(w, level, q0, hip0))
+    d_task = jnp.max(foot_depth(w, task, q0, hip0))
+    lift = task.slope_start * (d_task - d_level) / jnp.cos(task.slope)
+    c, s = jnp.cos(a), jnp.sin(a)
+    vx, vy = v0[0], v0[1]
+    q = q0.at[1].add(lift)
+    v = v0.at[0].set(c * vx - s * vy).at[1].set(s * vx + c * vy)
+    return q, v
+
+
 def hunt_crossley(w: Walker, task: Task, centre, velocity_at, mu_static):
     """Force on a sphere (world frame) and its contact point. velocity_at(x) is the body's
     velocity at point x."""

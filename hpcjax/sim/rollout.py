@@ -133,7 +133,8 @@ def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0)
         return (q1, v1, knees), (q, knees.phase, load)
 
     ns = jnp.arange(cfg.ticks)
-    _, (qs, phases, loads) = jax.lax.scan(tick, (w.q0, w.v0, knees0), ns)
+    q0, v0 = dynamics.initial_state(w, task)
+    _, (qs, phases, loads) = jax.lax.scan(tick, (q0, v0, knees0), ns)
     t = ns * cfg.tick
     hip = jax.vmap(lambda tt: dynamics.hips(w, task, tt, amp)[0])(t)
     return Trace(t=t, q=qs, phase=phases, hip=hip, foot_load=loads)
