@@ -80,7 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="one 2.2 s evaluation of an impedance")
     s.add_argument("--impedance", default="target", help="'target', 12 comma-separated numbers, or a CSV file (with --row)")
     s.add_argument("--row", type=int, default=None, help="row of the impedance CSV (default 0)")
-    s.add_argument("--task", default="level", help="level | fast | ramp")
+    s.add_argument("--task", default="level", help="level | fast | ramp | ramp_level_start")
     s.add_argument("--human-action", default="0.0", help="desired step-length offset v in metres")
     s.add_argument("--json", action="store_true", help="print the features as JSON")
     s.add_argument("--trace-csv", help="write time, knees, hips and pelvis x/y to this CSV")

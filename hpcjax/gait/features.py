@@ -47,9 +47,9 @@ LIST_MIN, LIST_MAX = 9, 10
 # Where each knee's analysed cycle starts in its transition list (1-based, t = 0 is entry 1).
 FIRST_ENTRY = {"prosthetic": 5, "intact": 3}
 SMOOTH_SPAN = 10
-# A phase shorter than this makes the gait degenerate (invalid). Normal phases of the walker are
-# 77 ms or longer on every task and start in the +-10 % and +-20 % sets (the shortest, STF on
-# the ramp); the degenerate ones seen run through a phase in 1-2 ms (one or two control ticks).
+# A phase shorter than this makes the gait degenerate (invalid). On level, fast and ramp at all
+# 60 rows of the +-10 % and +-20 % sets every phase lasts either 1 ms (the intact knee running
+# STE -> SWF -> SWE -> STF in 2 ms on the ramp, skipping its swing) or at least 40 ms.
 MIN_PHASE_S = 0.010
 
 
