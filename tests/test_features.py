@@ -11,7 +11,7 @@ import pytest
 import reference as ref
 from hpcjax.control import fsic
 from hpcjax.gait import features as F
-from hpcjax.sim import rollout
+from hpcjax.env import rollout
 
 DATA = Path(__file__).parent / "data"
 

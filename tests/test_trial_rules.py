@@ -369,6 +369,22 @@ def test_the_first_step_records_no_cost():
     np.testing.assert_array_equal(rec.score_cost, 1.5)
 
 
+def test_an_invalid_gait_is_recorded_with_its_reason():
+    """A gait with a degenerate phase (issue #12) is invalid for learning: every phase reset,
+    the reason kept in the records, and summary.json counts such evaluations by reason."""
+    from hpcjax.report import metrics
+
+    algo = stub()
+    s = trial.init(CFG, algo, jax.random.PRNGKey(0), TARGET)
+    code = rollout.INVALID_REASONS.index("degenerate_phase")
+    g = gait(status=[-1] * 4, valid=False).replace(invalid_reason=np.int32(code))
+    sf = resets.safety(CFG, g.status, g.valid, s.fail_streak, s.since_reset, s.quick_fails, None)
+    rec = tree_np(trial._record(s, outcome(g=g), jnp.zeros(4, bool), sf, jnp.zeros((4, 3)), jnp.ones((), bool)))
+    assert rec.invalid_reason == code and not rec.valid and rec.reset_all
+    reasons = np.array([[0, code, code, rollout.INVALID_REASONS.index("fell")]])
+    assert metrics.invalid_counts(reasons) == {"nonfinite": 0, "fell": 1, "incomplete": 0, "degenerate_phase": 2}
+
+
 @pytest.mark.parametrize("name", ["cmarl", "single", "coma", "maddpg"])
 def test_every_learner_gets_the_environments_cost(name):
     """The stage cost is the environment's (hpcjax.env.cost); each learner names the form it

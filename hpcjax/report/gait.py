@@ -8,7 +8,7 @@ import numpy as np
 
 from hpcjax.control.fsic import PHASES
 from hpcjax.io import atomic_write_text, save_figure
-from hpcjax.sim.rollout import INVALID_REASONS
+from hpcjax.env.rollout import INVALID_REASONS
 
 PHASE_COLOURS = ("#d8e8f5", "#e3f1dc", "#fbe7d0", "#efdff2")
 

@@ -12,6 +12,7 @@ convergence, or the end of training):
 - success: training: 1 if the trial converged; evaluation pass: 1 if every phase was in the
   band in >= 7 of its last 10 steps (the learned policy holds the gait); success_rate is the mean;
 - safety_resets: learning steps with any safety reset.
+summary() also counts the evaluations without a usable gait by reason (invalid_evaluations).
 Aggregates: mean, std (ddof 1), n and a 95 % t confidence interval of the mean.
 """
 from __future__ import annotations
@@ -95,7 +96,16 @@ def summary(rec: dict, prefix: str = "train", window: int = 10) -> dict:
     out["trials"] = int(len(t["success"]))
     out["seeds"] = int(len(np.unique(rec["seeds"])))
     out["initial_impedances"] = int(len(np.unique(rec["rows"])))
+    if f"{prefix}_invalid_reason" in rec:
+        out["invalid_evaluations"] = invalid_counts(rec[f"{prefix}_invalid_reason"])
     return out
+
+
+def invalid_counts(reason) -> dict:
+    """Evaluations that gave no usable gait, by why (hpcjax.env.rollout.INVALID_REASONS)."""
+    from hpcjax.env.rollout import INVALID_REASONS
+
+    return {name: int(np.sum(np.asarray(reason) == code)) for code, name in enumerate(INVALID_REASONS) if code > 0}
 
 
 def band(curve: np.ndarray, seeds: np.ndarray):

@@ -122,6 +122,7 @@ class Record:
     u: jnp.ndarray  # (4, 3) impedance increment applied after this step (impedance units)
     v: jnp.ndarray  # human step-length offset used in this step's evaluation, m
     valid: jnp.ndarray
+    invalid_reason: jnp.ndarray  # int32: 0 valid, else why not (hpcjax.env.rollout.INVALID_REASONS)
     reset: jnp.ndarray  # (4,) phases reset to their initial impedance
     reset_all: jnp.ndarray
     reinit: jnp.ndarray
@@ -300,6 +301,7 @@ def _record(s: TrialState, o: Outcome, learned, sf: Safety, u_imp, active) -> Re
         u=u_imp,
         v=o.offset,
         valid=g.valid,
+        invalid_reason=g.invalid_reason,
         reset=sf.reset & active,
         reset_all=sf.reset_all & active,
         reinit=sf.reinit & active,
