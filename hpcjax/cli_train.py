@@ -48,9 +48,22 @@ def _report(args) -> int:
     from hpcjax.report import curves
     from hpcjax.run import results
 
-    runs = {}
+    runs, written = {}, []
     for d in args.runs:  # a sweep folder gives one run per group and hyper-parameter point
+        d = Path(d)
+        if not (d / "summary.json").exists() and (d / "metrics.csv").is_file():  # still running (or killed)
+            from hpcjax.report import progress
+
+            png = (Path(args.out) if args.out else d) / f"progress_{d.name}.png"
+            last = max(r["step"] for r in progress.read(d / "metrics.csv"))
+            written.append(progress.plot(d / "metrics.csv", png,
+                                         f"{d.name}, unfinished: metrics of each finished chunk up to step {last}"))
+            print(f"{d}: unfinished run, metrics of its chunks up to learning step {last} (metrics.csv)")
+            continue
         runs.update(results.report_runs(d))
+    if not runs:
+        print("\nwrote " + ", ".join(map(str, written)))
+        return 0
     print("Training (final 10 active steps; mean ± std over trials)\n")
     print(report_table(runs, "train"))
     if any("eval" in s for summ, _ in runs.values() for s in summ.values()):
@@ -59,7 +72,7 @@ def _report(args) -> int:
     out = Path(args.out) if args.out else Path(args.runs[0])
     recs = {k: r for k, (_, r) in runs.items()}
     curves.plot_curves(out / "learning_curves.png", recs, "train", "training")
-    written = [out / "learning_curves.png"]
+    written.append(out / "learning_curves.png")
     if any("eval_valid" in r for r in recs.values()):
         curves.plot_curves(out / "evaluation_curves.png", recs, "eval", "evaluation")
         written.append(out / "evaluation_curves.png")

@@ -39,16 +39,29 @@ def test_kill_and_resume_matches_uninterrupted(uninterrupted, tmp_path):
     p = subprocess.Popen(_cmd(out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ckpts = out / "checkpoints"
     deadline = time.time() + 300
-    while time.time() < deadline and p.poll() is None:
-        if ckpts.is_dir() and any(c.name.isdigit() for c in ckpts.iterdir()):
+    while time.time() < deadline and p.poll() is None:  # a checkpoint, and its chunk's metrics written
+        if ckpts.is_dir() and any(c.name.isdigit() for c in ckpts.iterdir()) and (out / "metrics.csv").is_file():
             break
         time.sleep(0.02)
     assert p.poll() is None, "training ended before it could be killed"
     os.kill(p.pid, signal.SIGKILL)
     p.wait()
     assert not (out / "summary.json").exists()
+    # the unfinished run can be watched: metrics.csv has its finished chunks, report draws them
+    from hpcjax.report import progress
+
+    so_far = progress.read(out / "metrics.csv")
+    assert so_far and {r["chunk"] for r in so_far} == set(range(1, max(r["chunk"] for r in so_far) + 1))
+    r = subprocess.run([sys.executable, "-m", "hpcjax.cli", "report", str(out), "--out", str(tmp_path)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0 and "unfinished run" in r.stdout, r.stderr
+    assert (tmp_path / "progress_killed.png").stat().st_size > 10_000
     r = subprocess.run(_cmd(out, "--resume"), capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+    # every chunk once, the same numbers as the uninterrupted run's
+    assert (out / "metrics.csv").read_text() == (uninterrupted / "metrics.csv").read_text()
+    rows = progress.read(out / "metrics.csv")
+    assert sorted({r["chunk"] for r in rows}) == list(range(1, 21)) and len(rows) == 20 * 6
     a, b = _records(uninterrupted), _records(out)
     assert a.keys() == b.keys()
     for k in a:

@@ -13,6 +13,32 @@ from pathlib import Path
 __all__ = ["execute"]
 
 
+def _watch(bar, metrics_csv, group: str):
+    """The engine's progress_fn: the bar, and every finished chunk's metrics appended to
+    metrics.csv (and to TensorBoard when tensorboardX is installed: hpcjax[tensorboard])."""
+    from hpcjax.run import store
+
+    tb = None
+    if metrics_csv is not None:
+        try:
+            from tensorboardX import SummaryWriter
+        except ImportError:
+            pass
+        else:
+            tb = SummaryWriter(str(metrics_csv.parent / "tensorboard"))
+
+    def progress_fn(evals: int, m: dict):
+        bar(evals, m)
+        if metrics_csv is not None and m.get("metrics"):
+            store.append_metrics(metrics_csv, group, m["chunk"], m["step"], m["metrics"])
+            if tb is not None:
+                for name, v in m["metrics"].items():
+                    tb.add_scalar(f"{group}/{name}", v["mean"], m["step"])
+                tb.flush()
+
+    return progress_fn
+
+
 def execute(spec, out, *, resume: bool = False, progress: bool = True, devices_per_process: int | None = None,
             log=print) -> dict | None:
     """Run (or continue) every unfinished group of `spec` into `out`; every process of a
@@ -80,7 +106,7 @@ def execute(spec, out, *, resume: bool = False, progress: bool = True, devices_p
         res = engine.run_group(programs[key], cfg, g.algo, trials, tasks.get(g.task), mesh, steps=spec.steps,
                                chunk=spec.chunk, eval_steps=spec.eval_steps, checkpoint_dir=st.checkpoint_dir(g),
                                checkpoint_every=spec.checkpoint_every, resume=resume or spec.layout == "studies",
-                               progress_fn=group_bar, fingerprint_extra={"task": g.task})
+                               progress_fn=_watch(group_bar, st.metrics_csv(g), g.id), fingerprint_extra={"task": g.task})
         res.timing["run_id"] = run_id
         if bar is None:
             group_bar.close()

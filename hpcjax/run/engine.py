@@ -123,12 +123,25 @@ class GroupResult:
     timing: dict
 
 
+def _chunk_metrics(rec, state, n: int) -> dict:
+    """The watchable metrics of one chunk over this process's real trials (report.progress)."""
+    from hpcjax.report import progress
+    from hpcjax.scale import devices
+
+    rows, (r, conv) = devices.local_rows((rec, state.converged_at))
+    keep = rows < n
+    host = {f"train_{f.name}": np.asarray(getattr(r, f.name))[keep] for f in dataclasses.fields(r)}
+    return progress.chunk_metrics(host, np.asarray(conv)[keep]) if keep.any() else {}
+
+
 def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, steps: int, chunk: int,
               eval_steps: int = 0, checkpoint_dir=None, checkpoint_every: int = 1, resume: bool = False,
               progress_fn: Callable | None = None, fingerprint_extra: dict | None = None) -> GroupResult:
     """Train a group's trials for `steps` learning steps in chunks (all processes together),
     checkpointing every `checkpoint_every` chunks into checkpoint_dir, then run the evaluation
-    pass. progress_fn(evaluations, metrics) is called after every chunk and the evaluation."""
+    pass. progress_fn(evaluations, metrics) is called after every chunk (metrics: throughput,
+    compile time, and the chunk's watchable metrics under "metrics", hpcjax.report.progress)
+    and after the evaluation pass."""
     import jax
 
     from hpcjax.run.checkpoint import Checkpointer
@@ -180,7 +193,8 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
             ckpt.save(c + 1, {"state": state, "records": records})
         if progress_fn is not None:
             progress_fn(chunk * n_local, {"evals_per_s": chunk * n_local / max(dt, 1e-9), "compile_s": compile_s,
-                                          "step": (c + 1) * chunk, "trials": n_local})
+                                          "chunk": c + 1, "step": (c + 1) * chunk, "trials": n_local,
+                                          "metrics": _chunk_metrics(rec, state, n)})
     if ckpt is not None:
         ckpt.close()
     ev, t_eval = None, 0.0
@@ -235,7 +249,8 @@ def train(cfg, algo, trials, *, chunk: int = 25, eval_steps: int = 0, walker=Non
 
 class ProgressBar:
     """The default progress_fn: one tqdm bar over evaluations (one 2.2 s walk of one trial),
-    with evaluations/s, compile time and trials finished; tqdm gives the ETA."""
+    with evaluations/s, compile time, trials finished, and of the last chunk the fraction of
+    trials converged and the mean stage cost; tqdm gives the ETA."""
 
     def __init__(self, total: int, done: int = 0, total_trials: int = 0, done_trials: int = 0, label: str = "train",
                  enabled: bool = True):
@@ -254,6 +269,11 @@ class ProgressBar:
             post["compile_s"] = f"{metrics['compile_s']:.1f}"
         if self.total_trials:
             post["trials"] = f"{self.done_trials}/{self.total_trials}"
+        m = metrics.get("metrics") or {}
+        if "converged" in m:
+            post["converged"] = f"{m['converged']['mean']:.2f}"
+        if "stage_cost" in m and np.isfinite(m["stage_cost"]["mean"]):
+            post["cost"] = f"{m['stage_cost']['mean']:.3g}"
         self.bar.set_postfix(post, refresh=False)
         self.bar.update(evals)
 

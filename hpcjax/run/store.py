@@ -121,6 +121,15 @@ def guard(meta_path: Path, want: dict, *, resume: bool, finished: bool = False, 
 # ----------------------------------------------------------------------------- layouts
 
 
+def append_metrics(path: Path, group: str, chunk: int, step: int, m: dict) -> None:
+    """One finished chunk's metrics into metrics.csv (rewritten atomically; a resumed run's
+    recomputed chunks replace the rows the killed run wrote of them)."""
+    from hpcjax.report import progress
+
+    text = path.read_text() if path.is_file() else ""
+    io.atomic_write_text(path, progress.merge_rows(text, group, chunk, progress.rows(group, chunk, step, m)))
+
+
 class RunStore:
     """Layouts `run` (the group in `out` itself) and `studies` (each group in out/<id>/, and
     out/protocol.json). A group folder is finished once its summary.json exists."""
@@ -133,6 +142,9 @@ class RunStore:
 
     def checkpoint_dir(self, group) -> Path:
         return self.folder(group) / "checkpoints"
+
+    def metrics_csv(self, group) -> Path:
+        return self.folder(group) / "metrics.csv"
 
     def finished(self, group) -> bool:
         return (self.folder(group) / "summary.json").exists()
@@ -186,6 +198,11 @@ class SweepStore:
 
     def checkpoint_dir(self, group) -> Path:
         return self.out / "groups" / group.id / "checkpoints"
+
+    def metrics_csv(self, group) -> Path | None:
+        import jax
+
+        return self.out / "metrics.csv" if jax.process_index() == 0 else None
 
     def saved_chunks(self, group) -> int:
         """Chunks a group's newest checkpoint holds (a peek for the progress bar; restore verifies)."""

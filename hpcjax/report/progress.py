@@ -1,0 +1,130 @@
+"""Watching a run: metrics of every chunk as it finishes (the engine's progress_fn receives
+them, the store appends them to metrics.csv), and the curves so far of an unfinished run.
+
+metrics.csv is tidy: group, chunk, step, metric, mean, ci_low, ci_high, n. Per chunk, over the
+trials of the group (a sweep's: process 0's):
+- stage_cost, peak_error, symmetry: each trial's mean over the chunk's steps with a valid gait
+  (definitions of hpcjax.report.metrics.step_curves), then mean and 95 % t CI over trials;
+- converged: the fraction of trials converged by the chunk's last step, Clopper-Pearson 95 %;
+- valid: the fraction of the chunk's evaluations with a usable gait, Clopper-Pearson 95 %;
+- safety_resets: steps with any safety reset per trial in the chunk, mean and 95 % t CI.
+"""
+from __future__ import annotations
+
+import csv
+import io as _io
+from pathlib import Path
+
+import numpy as np
+
+from hpcjax.report import metrics
+
+COLUMNS = ("group", "chunk", "step", "metric", "mean", "ci_low", "ci_high", "n")
+CURVES = ("stage_cost", "peak_error", "symmetry")
+LABELS = {
+    "stage_cost": "stage cost / 25 (dimensionless)",
+    "peak_error": "peak error, mean (ΔP/bound)² (dimensionless)",
+    "symmetry": "symmetry index, (|SI_τ| + |SI_λ|)/2 (dimensionless)",
+    "converged": "trials converged (fraction)",
+    "valid": "evaluations with a usable gait (fraction)",
+    "safety_resets": "steps with a safety reset per trial",
+}
+
+
+def clopper_pearson(k: int, n: int) -> tuple[float, float]:
+    """Exact 95 % interval of a binomial proportion k/n."""
+    from scipy import stats
+
+    if n == 0:
+        return float("nan"), float("nan")
+    ci = stats.binomtest(int(k), int(n)).proportion_ci(0.95, method="exact")
+    return float(ci.low), float(ci.high)
+
+
+def _over_trials(values) -> dict:
+    d = metrics.describe(values)
+    return {"mean": d["mean"], "ci_low": d["ci95"][0], "ci_high": d["ci95"][1], "n": d["n"]}
+
+
+def _fraction(k: int, n: int) -> dict:
+    lo, hi = clopper_pearson(k, n)
+    return {"mean": k / n if n else float("nan"), "ci_low": lo, "ci_high": hi, "n": int(n)}
+
+
+def chunk_metrics(rec: dict, converged_at) -> dict:
+    """rec: one chunk's records as train_<field> arrays (B, chunk, ...); converged_at (B,) the
+    trials' state after the chunk (-1: not converged). -> {metric: {mean, ci_low, ci_high, n}}."""
+    curves = metrics.step_curves(rec, "train")
+    out = {k: _over_trials(metrics._nanmean(curves[k], -1)) for k in CURVES}
+    conv = np.asarray(converged_at) >= 0
+    out["converged"] = _fraction(int(conv.sum()), conv.size)
+    valid = np.asarray(rec["train_valid"], bool)
+    out["valid"] = _fraction(int(valid.sum()), valid.size)
+    out["safety_resets"] = _over_trials(np.asarray(rec["train_reset"]).any(axis=-1).sum(axis=1).astype(np.float64))
+    return out
+
+
+def rows(group: str, chunk: int, step: int, m: dict) -> list[list]:
+    return [[group, chunk, step, name, repr(float(v["mean"])), repr(float(v["ci_low"])), repr(float(v["ci_high"])),
+             int(v["n"])] for name, v in m.items()]
+
+
+def merge_rows(text: str, group: str, chunk: int, new: list[list]) -> str:
+    """metrics.csv's text with `new` appended, after dropping the rows of `group` from `chunk`
+    on (a resumed run recomputes the chunks after its checkpoint)."""
+    old = list(csv.reader(_io.StringIO(text)))[1:] if text else []
+    keep = [r for r in old if not (r[0] == group and int(r[1]) >= chunk)]
+    buf = _io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(COLUMNS)
+    w.writerows(keep + new)
+    return buf.getvalue()
+
+
+def read(path) -> list[dict]:
+    """metrics.csv as row dicts with numbers parsed."""
+    with open(path, newline="") as f:
+        out = list(csv.DictReader(f))
+    for r in out:
+        r["chunk"], r["step"], r["n"] = int(r["chunk"]), int(r["step"]), int(r["n"])
+        for k in ("mean", "ci_low", "ci_high"):
+            r[k] = float(r[k])
+    return out
+
+
+def plot(path_csv, out_png, title: str = "") -> Path:
+    """The curves so far: one panel per metric, one line per group, the CI as a band where it
+    is defined (over n >= 5 trials; fewer: the line alone)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    from hpcjax.io import save_figure
+
+    data = read(path_csv)
+    if not data:
+        raise ValueError(f"{path_csv}: no chunk finished yet")
+    names = list(dict.fromkeys(r["metric"] for r in data))
+    groups = list(dict.fromkeys(r["group"] for r in data))
+    cols = 3
+    fig, axes = plt.subplots(-(-len(names) // cols), cols, figsize=(12, 3.2 * -(-len(names) // cols)), squeeze=False)
+    for ax, name in zip(axes.flat, names):
+        for g in groups:
+            rs = sorted((r for r in data if r["metric"] == name and r["group"] == g), key=lambda r: r["step"])
+            x = [r["step"] for r in rs]
+            ax.plot(x, [r["mean"] for r in rs], marker="o", ms=3, label=g)
+            if rs and min(r["n"] for r in rs) >= 5:
+                ax.fill_between(x, [r["ci_low"] for r in rs], [r["ci_high"] for r in rs], alpha=0.2)
+        ax.set_xlabel("learning step (end of chunk)")
+        ax.set_ylabel(LABELS.get(name, name))
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_title(name.replace("_", " "))
+    for ax in list(axes.flat)[len(names):]:
+        ax.set_visible(False)
+    axes.flat[0].legend(fontsize=7)
+    last = max(r["step"] for r in data)
+    fig.suptitle(title or f"Run so far: metrics of each finished chunk (up to step {last}); band: 95 % CI over trials")
+    save_figure(fig, out_png)
+    return Path(out_png)
