@@ -70,6 +70,13 @@ def test_kill_and_resume_matches_uninterrupted(uninterrupted, tmp_path):
     assert summ["cmarl"]["timing"]["resumed_from_step"] > 0
 
 
+def test_chunk_metrics_go_to_tensorboard(uninterrupted):
+    """The chunks' metrics also as TensorBoard scalars (tensorboardX is in the test extra)."""
+    pytest.importorskip("tensorboardX")
+    events = list((uninterrupted / "tensorboard").glob("events.out.tfevents.*"))
+    assert events and events[0].stat().st_size > 100
+
+
 def test_records_and_summary_contents(uninterrupted):
     rec = _records(uninterrupted)
     assert rec["train_impedance"].shape == (4, 60, 12)
