@@ -78,7 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action=_Version, help="print the versions of hpcjax and the packages it runs on, and exit")
     sub = p.add_subparsers(dest="command", required=True)
 
-    s = sub.add_parser("simulate", help="one 2.2 s evaluation of an impedance")
+    s = sub.add_parser("simulate", help="one 2.2 s evaluation of an impedance",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     s.add_argument("--impedance", default="target", help="'target', 12 comma-separated numbers, or a CSV file (with --row)")
     s.add_argument("--row", type=int, default=None, help="row of the impedance CSV (default 0)")
     s.add_argument("--task", default="level", help="level | fast | ramp | ramp_level_start")

@@ -92,7 +92,7 @@ def _reproduce(args) -> int:
     cfg_path = Path(args.config) if args.config else EXPERIMENTS / (QUICK if args.quick else FULL)
     if not args.config and not cfg_path.is_file():
         raise ValueError(f"{cfg_path} not found beside the package; pass --config PROTOCOL.toml")
-    spec = specs.for_protocol(cfg_path)
+    spec = specs.for_protocol(cfg_path, overrides=specs.parse_set(args.set))
     out = Path(args.out) if args.out else Path("runs") / ("reproduce_quick" if args.quick else "reproduce")
     print(f"reproduce: protocol {cfg_path}, {len(spec.groups)} studies, writing {out}", flush=True)
 
@@ -119,9 +119,15 @@ def _reproduce(args) -> int:
 
 
 def add_commands(sub) -> None:
-    r = sub.add_parser("reproduce", help="the paper's studies end to end: Table 1 and Figures 2-5")
+    import argparse
+
+    from hpcjax.cli_train import add_config_args
+
+    r = sub.add_parser("reproduce", help="the paper's studies end to end: Table 1 and Figures 2-5",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     r.add_argument("--quick", action="store_true", help=f"the small protocol (experiments/{QUICK}) instead of {FULL}")
-    r.add_argument("--config", default=None, help="a protocol TOML (default: experiments/reproduce[_quick].toml)")
+    add_config_args(r, "a protocol TOML (default: experiments/reproduce[_quick].toml); its [trials].config "
+                       "names the training config")
     r.add_argument("--out", default=None, help="output folder (default runs/reproduce or runs/reproduce_quick)")
     r.add_argument("--quiet", action="store_true", help="no progress bars")
     r.set_defaults(run=_reproduce)

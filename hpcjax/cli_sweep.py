@@ -2,7 +2,10 @@
 with jax.distributed, over several processes or hosts (hpcjax.run: the sweep's Spec, the one engine and the sweep layout of its store)."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
+
+import numpy as np
 
 
 def _sweep(args) -> int:
@@ -15,7 +18,7 @@ def _sweep(args) -> int:
     from hpcjax.run import results
     from hpcjax.run import spec as specs
 
-    spec = specs.for_sweep(args.config)  # every check, nothing compiled yet
+    spec = specs.for_sweep(args.config, overrides=specs.parse_set(args.set))  # every check, nothing compiled yet
     if args.devices_per_process is not None and args.devices_per_process < 1:
         raise ValueError("--devices-per-process must be >= 1")
     trials = spec.trials()
@@ -28,7 +31,9 @@ def _sweep(args) -> int:
         for g in groups:
             print(f"  {g.id}")
         for k, v in spec.grid.items():
-            print(f"  grid {k}: {[results._fmt_value(x) for x in v]}")
+            print(f"  grid {k}: {json.dumps([np.asarray(x).tolist() for x in v])}")
+        n_evals = len(groups) * len(trials) * (spec.steps + spec.eval_steps)
+        print(f"  {n_evals} evaluations (2.2 s walks) in all")
         return 0
     summ = run.execute(spec, args.out, resume=args.resume, progress=not args.quiet,
                        devices_per_process=args.devices_per_process)
@@ -57,8 +62,13 @@ def _sweep(args) -> int:
 
 
 def add_commands(sub) -> None:
-    s = sub.add_parser("sweep", help="a grid of trials (algorithms x tasks x seeds x impedances x hyper-parameters)")
+    import argparse
+
+    s = sub.add_parser("sweep", help="a grid of trials (algorithms x tasks x seeds x impedances x hyper-parameters)",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     s.add_argument("--config", required=True, help="the sweep's TOML file (see experiments/sweep_example.toml)")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one value of the sweep's base config, e.g. --set learn.gamma=0.95 (repeatable)")
     s.add_argument("--out", required=True)
     s.add_argument("--resume", action="store_true", help="continue a killed sweep from its checkpoints")
     s.add_argument("--dry-run", action="store_true", help="check the sweep file and print its plan; run nothing")

@@ -1,8 +1,16 @@
 """Sub-commands for learning: `hpcjax train` and `hpcjax report`."""
 from __future__ import annotations
 
+import argparse
 import math
 from pathlib import Path
+
+def add_config_args(p, config_help: str) -> None:
+    """--config FILE and --set KEY=VALUE: the config words every learning command shares."""
+    p.add_argument("--config", default=None, help=config_help)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one config value over the config, e.g. --set learn.lr_robot=0.001 (repeatable)")
+
 
 def _train(args) -> int:
     from hpcjax import run
@@ -12,7 +20,7 @@ def _train(args) -> int:
     spec = specs.for_train(algo=args.algo, task=args.task, impedances=args.impedances, rows=args.rows,
                            seeds=args.seeds, seed0=args.seed0, steps=args.steps, chunk=args.chunk,
                            checkpoint_every=args.checkpoint_every, eval_steps=args.eval_steps,
-                           protocol=args.protocol, config=args.config)
+                           protocol=args.protocol, config=args.config, overrides=specs.parse_set(args.set))
     outcome = run.execute(spec, args.out, resume=args.resume, progress=not args.quiet)
     if outcome["skipped"]:
         print(f"{args.out}: run already finished; results left as they are")
@@ -83,26 +91,33 @@ def _report(args) -> int:
 def add_commands(sub) -> None:
     from hpcjax.run import spec as specs
 
-    t = sub.add_parser("train", help="train trials of seeds x initial impedances")
-    t.add_argument("--algo", default="cmarl")
-    t.add_argument("--task", default="level")
+    from hpcjax.learn import registry
+    from hpcjax.sim import tasks
+    from hpcjax.train import protocol
+
+    t = sub.add_parser("train", help="train trials of seeds x initial impedances",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    t.add_argument("--algo", default="cmarl", help=f"learner: {', '.join(sorted(registry.ALGORITHMS))}")
+    t.add_argument("--task", default="level", help=f"walking task: {', '.join(tasks.TASKS)}")
     t.add_argument("--seeds", type=int, default=4, help="number of seeds")
     t.add_argument("--seed0", type=int, default=0, help="first seed")
-    t.add_argument("--impedances", required=True, help="CSV of initial impedances")
-    t.add_argument("--rows", default=None, help="rows A:B (half-open), A or A,B,C")
-    t.add_argument("--steps", type=int, default=300)
-    t.add_argument("--out", required=True)
-    t.add_argument("--resume", action="store_true")
-    t.add_argument("--protocol", default="authors", choices=["authors", "engine-v1"],
+    t.add_argument("--impedances", required=True, help="CSV of initial impedances (12 named columns)")
+    t.add_argument("--rows", default=None, help="rows of the CSV: A:B (half-open), A or A,B,C; default all")
+    t.add_argument("--steps", type=int, default=300, help="learning steps (gait cycles) per trial")
+    t.add_argument("--out", required=True, help="the run's folder")
+    t.add_argument("--resume", action="store_true", help="continue a killed run from its checkpoints")
+    t.add_argument("--protocol", default="authors", choices=list(protocol.PROTOCOLS),
                    help="learning protocol: the rule switches (hpcjax/train/protocol.py) the config starts from")
-    t.add_argument("--config", default=None, help="JSON/TOML overrides of the training config (over the protocol)")
+    add_config_args(t, "TOML (or JSON) overrides of the training config, over the protocol")
     t.add_argument("--chunk", type=int, default=25, help="learning steps per jitted chunk")
     t.add_argument("--checkpoint-every", type=int, default=1, help="chunks between checkpoints")
-    t.add_argument("--eval-steps", type=int, default=specs.DEFAULT_EVAL_STEPS)
-    t.add_argument("--quiet", action="store_true")
+    t.add_argument("--eval-steps", type=int, default=specs.DEFAULT_EVAL_STEPS,
+                   help="evaluation-pass steps after training (learned policy, no learning or noise); 0: none")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(run=_train)
 
-    r = sub.add_parser("report", help="metrics table and learning curves of finished runs")
-    r.add_argument("runs", nargs="+")
+    r = sub.add_parser("report", help="metrics table and learning curves of finished runs",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    r.add_argument("runs", nargs="+", help="run or sweep folders")
     r.add_argument("--out", default=None, help="folder for the PNGs (default: the first run)")
     r.set_defaults(run=_report)

@@ -53,6 +53,14 @@ def sha256(*arrays) -> str:
     return h.hexdigest()
 
 
+def did_you_mean(name, valid) -> str:
+    """' (did you mean X?)' when a valid name is close to the unknown `name`, else ''."""
+    import difflib
+
+    close = difflib.get_close_matches(str(name), [str(v) for v in valid], n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
 def flatten(table: dict, prefix: str = "") -> dict:
     """Nested tables as one level of dotted keys ({"a": {"b": 1}} -> {"a.b": 1}); an empty
     table has no keys."""

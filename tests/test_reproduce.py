@@ -38,7 +38,7 @@ steps = {steps}
 chunk = 2
 eval_steps = {EVAL_STEPS}
 eval_seeds = {SEEDS}
-training_config = "train.json"
+config = "train.json"
 
 [benchmark]
 task = "level"

@@ -97,4 +97,7 @@ def get(name: str) -> Algorithm:
     try:
         return ALGORITHMS[name]
     except KeyError:
-        raise ValueError(f"unknown algorithm {name!r}; valid: {', '.join(sorted(ALGORITHMS))}") from None
+        from hpcjax.io import did_you_mean
+
+        raise ValueError(f"unknown algorithm {name!r}{did_you_mean(name, ALGORITHMS)}; "
+                         f"valid: {', '.join(sorted(ALGORITHMS))}") from None

@@ -23,18 +23,21 @@ from pathlib import Path
 
 import numpy as np
 
-from hpcjax.io import flatten
+from hpcjax.io import did_you_mean, flatten
 
 DEFAULT_EVAL_STEPS = 50
 DEFAULT_CHUNK = 25
-SWEEP_KEYS = ("name", "algos", "tasks", "seeds", "steps", "chunk", "checkpoint_every", "eval_steps", "protocol",
-              "config", "impedances", "grid", "variants")
+# One vocabulary (train flags, protocol [trials], sweep files): seeds (a count, or a sweep's
+# list) and seed0 (the first seed), impedances (a CSV) and rows, config (base config file or
+# table, over protocol), steps, chunk, eval_steps; and --set KEY=VALUE over all of it.
+SWEEP_KEYS = ("name", "algos", "tasks", "seeds", "seed0", "steps", "chunk", "checkpoint_every", "eval_steps",
+              "protocol", "config", "impedances", "rows", "grid", "variants")
 IMPEDANCE_KEYS = ("file", "rows")
 PROTOCOL_SCHEMA = {
     "trials": {
         "impedances": (str, True), "rows": (str, False), "seeds": (int, True), "seed0": (int, False),
         "steps": (int, True), "chunk": (int, False), "eval_steps": (int, True), "eval_seeds": (int, False),
-        "training_config": (str, False), "protocol": (str, False),
+        "config": (str, False), "protocol": (str, False),
     },
     "benchmark": {"task": (str, True), "algorithms": (list, True), "reference": (str, False)},
     "reliability": {"algorithm": (str, True), "tasks": (list, True)},
@@ -207,7 +210,8 @@ def _apply(obj, overrides: dict, where: str):
     changes = {}
     for k, v in overrides.items():
         if k not in fields:
-            raise ValueError(f"config: unknown key {where}{k!r}; valid: {', '.join(sorted(fields))}")
+            raise ValueError(f"config: unknown key {where}{k!r}{did_you_mean(k, fields)}; "
+                             f"valid: {', '.join(sorted(fields))}")
         cur = getattr(obj, k)
         if dataclasses.is_dataclass(cur):
             if not isinstance(v, dict):
@@ -267,9 +271,29 @@ def load_config(path, base=None):
     return config_from_dict(_read_table(Path(path), "config file"), base)
 
 
-def protocol_config(name, config=None, base_dir: Path = Path("."), where: str = "config"):
+def parse_set(items) -> dict:
+    """--set KEY=VALUE ... -> {dotted key: value}; VALUE is read as a TOML value (0.001, true,
+    [1, 2], "tanh"), a bare word as a string."""
+    out = {}
+    for item in items or ():
+        key, eq, text = str(item).partition("=")
+        key = key.strip()
+        if not eq or not key:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE, e.g. --set learn.lr_robot=0.001")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        if key in out:
+            raise ValueError(f"--set {key}: given twice")
+        out[key] = value
+    return out
+
+
+def protocol_config(name, config=None, base_dir: Path = Path("."), where: str = "config", overrides=None):
     """TrialConfig of learning protocol `name` with `config` (a file path, relative to
-    base_dir, or a table of overrides) over it; the rule switches checked."""
+    base_dir, or a table of overrides) over it, then `overrides` ({dotted key: value}, the
+    command line's --set); the rule switches checked."""
     from hpcjax.train import protocol as protocols
     from hpcjax.train import trial
 
@@ -288,7 +312,16 @@ def protocol_config(name, config=None, base_dir: Path = Path("."), where: str = 
     for k in ("task", "steps"):
         if k in data:
             raise ValueError(f"{where} key {k!r} is set by the command's own {'tasks' if k == 'task' else 'steps'} setting")
+        if any(o == k or o.startswith(f"{k}.") for o in overrides or {}):
+            raise ValueError(f"--set {k}: set by the command's own {'tasks' if k == 'task' else 'steps'} setting")
     cfg = config_from_dict(data, base)
+    if overrides:
+        from hpcjax.train.protocol import nested
+
+        try:
+            cfg = config_from_dict(nested(overrides), cfg)
+        except ValueError as e:
+            raise ValueError(f"--set: {e}") from None
     trial.check_rules(cfg)
     return cfg
 
@@ -428,8 +461,16 @@ def _names(v, what: str, check) -> list[str]:
     return list(v)
 
 
-def seeds_from(v, what: str = "sweep: 'seeds'") -> list[int]:
-    """A seed axis: a list of integers, or {first = F, count = N}."""
+def seeds_from(v, what: str = "sweep: 'seeds'", seed0=None) -> list[int]:
+    """A seed axis: a count N (with seed0, default 0: seeds seed0 .. seed0 + N - 1), a list of
+    integers, or {first = F, count = N}."""
+    if seed0 is not None and (isinstance(v, (list, dict))):
+        raise ValueError(f"{what}: seed0 goes with a count of seeds (seeds = N), not with a list")
+    if isinstance(v, int) and not isinstance(v, bool):
+        s0 = 0 if seed0 is None else seed0
+        if isinstance(s0, bool) or not isinstance(s0, int):
+            raise ValueError(f"sweep: 'seed0' must be an integer, got {s0!r}")
+        v = {"first": s0, "count": v}
     if isinstance(v, dict):
         unknown = sorted(set(v) - {"first", "count"})
         if unknown:
@@ -482,7 +523,8 @@ def _impedance_sets(v, base_dir: Path) -> list[ImpedanceSet]:
     from hpcjax import io
 
     if v is None:
-        raise ValueError("sweep: 'impedances' is required ({file = ..., rows = ...} or a list of them)")
+        raise ValueError("sweep: 'impedances' is required (a CSV path with rows, {file = ..., rows = ...} "
+                         "or a list of them)")
     sets = v if isinstance(v, list) else [v]
     if not sets:
         raise ValueError("sweep: 'impedances' is an empty axis")
@@ -517,7 +559,7 @@ def _impedance_sets(v, base_dir: Path) -> list[ImpedanceSet]:
 
 def for_train(*, algo: str, task: str, impedances, rows=None, seeds: int = 4, seed0: int = 0, steps: int = 300,
               chunk: int = DEFAULT_CHUNK, checkpoint_every: int = 1, eval_steps: int = DEFAULT_EVAL_STEPS,
-              protocol: str = "authors", config=None) -> Spec:
+              protocol: str = "authors", config=None, overrides=None) -> Spec:
     """`hpcjax train`: one algorithm on one task, seeds x the rows of one impedance file."""
     from hpcjax.learn import registry
     from hpcjax.sim import tasks
@@ -532,13 +574,13 @@ def for_train(*, algo: str, task: str, impedances, rows=None, seeds: int = 4, se
     checkpoint_every = _count(checkpoint_every, "--checkpoint-every")
     eval_steps = _count(eval_steps, "--eval-steps", minimum=0)
     imp = impedance_set(Path(impedances), rows, name=str(impedances))
-    cfg = protocol_config(protocol, config, Path("."), "--config").replace(steps=steps)
+    cfg = protocol_config(protocol, config, Path("."), "--config", overrides).replace(steps=steps)
     return Spec(name=f"{algo}-{task}", layout="run", groups=[Group(f"{algo}-{task}", algo, task)],
                 seeds=list(range(seed0, seed0 + seeds)), impedances=[imp], steps=steps,
                 chunk=default_chunk(steps, chunk), checkpoint_every=checkpoint_every, eval_steps=eval_steps, cfg=cfg)
 
 
-def for_sweep(data, base_dir: Path = Path("."), name: str = "sweep") -> Spec:
+def for_sweep(data, base_dir: Path = Path("."), name: str = "sweep", overrides=None) -> Spec:
     """A sweep file's table (or its path): groups = [variant x] algorithm x task, all sharing one
     trial layout; nothing is compiled."""
     from hpcjax.learn import registry
@@ -546,15 +588,16 @@ def for_sweep(data, base_dir: Path = Path("."), name: str = "sweep") -> Spec:
 
     if isinstance(data, (str, Path)):
         path = Path(data)
-        return for_sweep(_read_table(path, "sweep file"), path.resolve().parent, path.stem)
+        return for_sweep(_read_table(path, "sweep file"), path.resolve().parent, path.stem, overrides)
     if not isinstance(data, dict):
         raise ValueError("sweep: the spec must be a table of keys")
     unknown = [k for k in data if k not in SWEEP_KEYS]
     if unknown:
-        raise ValueError(f"sweep: unknown key {unknown[0]!r}; valid: {', '.join(SWEEP_KEYS)}")
+        raise ValueError(f"sweep: unknown key {unknown[0]!r}{did_you_mean(unknown[0], SWEEP_KEYS)}; "
+                         f"valid: {', '.join(SWEEP_KEYS)}")
     algos = _names(data.get("algos"), "sweep: 'algos'", registry.get)
     tasks = _names(data.get("tasks"), "sweep: 'tasks'", tasks_mod.get)
-    seeds = seeds_from(data.get("seeds"))
+    seeds = seeds_from(data.get("seeds"), seed0=data.get("seed0"))
     if "steps" not in data:
         raise ValueError("sweep: 'steps' is required")
     steps = _count(data["steps"], "sweep: 'steps'")
@@ -563,9 +606,15 @@ def for_sweep(data, base_dir: Path = Path("."), name: str = "sweep") -> Spec:
         raise ValueError(f"sweep: 'chunk' ({chunk}) must divide 'steps' ({steps})")
     every = _count(data.get("checkpoint_every", 1), "sweep: 'checkpoint_every'")
     eval_steps = _count(data.get("eval_steps", DEFAULT_EVAL_STEPS), "sweep: 'eval_steps'", minimum=0)
-    impedances = _impedance_sets(data.get("impedances"), base_dir)
+    imps = data.get("impedances")
+    if isinstance(imps, str):  # impedances = "file.csv" with rows = "A:B": train's and reproduce's words
+        imps = {"file": imps, **({"rows": data["rows"]} if "rows" in data else {})}
+    elif "rows" in data:
+        raise ValueError("sweep: 'rows' goes with impedances = \"file.csv\"; in [[impedances]] tables give "
+                         "each set its own rows")
+    impedances = _impedance_sets(imps, base_dir)
     try:
-        cfg = protocol_config(data.get("protocol", "authors"), data.get("config"), base_dir, "sweep: config")
+        cfg = protocol_config(data.get("protocol", "authors"), data.get("config"), base_dir, "sweep: config", overrides)
     except ValueError as e:
         raise ValueError(str(e) if str(e).startswith(("sweep", "config", "/")) else f"sweep: {e}") from None
     cfg = cfg.replace(steps=steps)
@@ -626,7 +675,8 @@ def _check_section(data, where: str, path) -> dict:
         raise ValueError(f"{path}: [{where}] must be a table")
     unknown = sorted(set(data) - set(schema))
     if unknown:
-        raise ValueError(f"{path}: unknown key(s) {', '.join(f'[{where}].{k}' for k in unknown)}; "
+        hint = "".join(did_you_mean(k, schema) for k in unknown)
+        raise ValueError(f"{path}: unknown key(s) {', '.join(f'[{where}].{k}' for k in unknown)}{hint}; "
                          f"valid: {', '.join(sorted(schema))}")
     for k, (typ, required) in schema.items():
         if k not in data:
@@ -651,7 +701,7 @@ def _rows_text(rows) -> str:
     return ", ".join(map(str, rows))
 
 
-def for_protocol(path) -> Spec:
+def for_protocol(path, overrides=None) -> Spec:
     """`hpcjax reproduce`: the benchmark (algorithms on one task) and the reliability study (one
     algorithm on further tasks) of a protocol file, each (algorithm, task) a study in its own
     folder. Relative paths are relative to the protocol file's folder."""
@@ -667,7 +717,8 @@ def for_protocol(path) -> Spec:
         raise ValueError(f"{path}: malformed TOML ({e})") from None
     unknown = sorted(set(data) - set(PROTOCOL_SCHEMA))
     if unknown:
-        raise ValueError(f"{path}: unknown section(s) {', '.join(unknown)}; valid: {', '.join(PROTOCOL_SCHEMA)}")
+        hint = "".join(did_you_mean(k, PROTOCOL_SCHEMA) for k in unknown)
+        raise ValueError(f"{path}: unknown section(s) {', '.join(unknown)}{hint}; valid: {', '.join(PROTOCOL_SCHEMA)}")
     for s in PROTOCOL_SECTIONS:
         if s not in data:
             raise ValueError(f"{path}: missing section [{s}]")
@@ -705,7 +756,7 @@ def for_protocol(path) -> Spec:
             f"relative to that file's folder). The paper's ±10 % set is not part of this project; it is read from "
             f"shared/reference beside it. For a run on the project's own set use `hpcjax reproduce --quick`.")
     imp = impedance_set(imp_path, tr.get("rows"), name=tr["impedances"])
-    cfg = protocol_config(tr.get("protocol", "authors"), tr.get("training_config"), base, "[trials].training_config")
+    cfg = protocol_config(tr.get("protocol", "authors"), tr.get("config"), base, "[trials].config", overrides)
     if cfg.score == "authors" and tr["eval_steps"] < 10:
         raise ValueError(f"{path}: the protocol reads success from the evaluation pass (score = 'authors'); "
                          f"[trials].eval_steps must be >= 10, got {tr['eval_steps']}")

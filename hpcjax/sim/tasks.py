@@ -38,7 +38,9 @@ def get(name: str) -> Task:
     try:
         return TASKS[name]
     except KeyError:
-        raise ValueError(f"unknown task {name!r}; choose one of {sorted(TASKS)}") from None
+        from hpcjax.io import did_you_mean
+
+        raise ValueError(f"unknown task {name!r}{did_you_mean(name, TASKS)}; choose one of {sorted(TASKS)}") from None
 
 
 def stack(tasks) -> Task:
