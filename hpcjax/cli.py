@@ -14,7 +14,12 @@ class UsageError(ValueError):
 
 
 def _simulate(args) -> int:
+    import os
+
+    if args.render:  # the GL backend is chosen when mujoco is first imported
+        os.environ.setdefault("MUJOCO_GL", "egl")
     from hpcjax import io
+    from hpcjax.report import animate
     from hpcjax.sim import tasks
 
     imp = io.parse_impedance(args.impedance, args.row)
@@ -22,6 +27,12 @@ def _simulate(args) -> int:
     v = float(args.human_action)
     if not math.isfinite(v) or abs(v) > HUMAN_ACTION_LIMIT:
         raise UsageError(f"--human-action {args.human_action}: must be finite and within ±{HUMAN_ACTION_LIMIT} m")
+    if not (math.isfinite(args.fps) and args.fps > 0 and math.isfinite(args.speed) and args.speed > 0):
+        raise UsageError(f"--fps {args.fps} and --speed {args.speed} must be positive")
+    if args.animate:  # file names checked before anything is computed
+        animate._check_path(args.animate, animate.ANIMATION_SUFFIXES, "--animate")
+    if args.render:
+        animate._check_path(args.render, animate.RENDER_SUFFIXES, "--render")
 
     import jax
     import numpy as np
@@ -43,7 +54,16 @@ def _simulate(args) -> int:
     if args.trace_csv:
         gait_report.write_trace_csv(args.trace_csv, trace)
     if args.plot:
-        gait_report.plot_knees(args.plot, trace, g, title=f"task={args.task}")
+        gait_report.plot_knees(args.plot, trace, g, title=f"Knee angles over one 2.2 s evaluation: task {args.task}")
+    what = f"task {args.task}, impedance {args.impedance}" + (f" row {args.row}" if args.row is not None else "") + \
+        (f", human action {v:+.3f} m" if v else "")
+    if args.animate:
+        n = animate.animate(args.animate, [trace], [what], slope=float(task.slope), fps=args.fps, speed=args.speed,
+                            title=f"hpcjax simulate: one 2.2 s evaluation ({'valid gait' if d['valid'] else 'no valid gait: ' + d['invalid_reason']})")
+        print(f"wrote {args.animate} ({n} frames)", file=sys.stderr)
+    if args.render:
+        n = animate.render(args.render, trace, slope=float(task.slope), fps=args.fps, speed=args.speed)
+        print(f"wrote {args.render} ({n} frames)", file=sys.stderr)
     if args.json:
         print(json.dumps(d, indent=2))
     else:
@@ -86,6 +106,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print the features as JSON")
     s.add_argument("--trace-csv", help="write time, knees, hips and pelvis x/y to this CSV")
     s.add_argument("--plot", help="write a knee-profile PNG with the phases shaded")
+    s.add_argument("--animate", metavar="F.gif", help="write a stick-figure animation of the walker (matplotlib; .gif, or .mp4 with ffmpeg)")
+    s.add_argument("--render", metavar="F.png|F.gif|F.mp4",
+                   help="render models/walker.xml with mujoco.Renderer (needs OpenGL, MUJOCO_GL=egl by default); "
+                        ".png: a strip of 6 frames")
+    s.add_argument("--fps", type=float, default=20.0, help="frames per second of --animate/--render (default 20)")
+    s.add_argument("--speed", type=float, default=0.5,
+                   help="simulated seconds per second of --animate/--render (default 0.5: half speed)")
     s.add_argument("--substeps", type=int, default=2, help="physics steps per 1 ms control tick")
     s.add_argument("--backend", default="analytic", choices=["analytic", "mjx"], help="rigid-body terms: closed form or MJX")
     s.set_defaults(run=_simulate)
@@ -102,6 +129,9 @@ def main(argv=None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    import hpcjax
+
+    hpcjax.configure()  # float64 and the compilation cache: `import hpcjax` sets neither
     try:
         return args.run(args)
     except (ValueError, FileNotFoundError, provenance.MJXVersionError) as e:
