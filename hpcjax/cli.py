@@ -109,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--animate", metavar="F.gif", help="write a stick-figure animation of the walker (matplotlib; .gif, or .mp4 with ffmpeg)")
     s.add_argument("--render", metavar="F.png|F.gif|F.mp4",
                    help="render models/walker.xml with mujoco.Renderer (needs OpenGL, MUJOCO_GL=egl by default); "
-                        ".png: a strip of 6 frames")
+                        ".png: 6 frames evenly over the run, 3 per row")
     s.add_argument("--fps", type=float, default=20.0, help="frames per second of --animate/--render (default 20)")
     s.add_argument("--speed", type=float, default=0.5,
                    help="simulated seconds per second of --animate/--render (default 0.5: half speed)")

@@ -21,7 +21,8 @@ FULL, QUICK = "reproduce.toml", "reproduce_quick.toml"
 
 
 def write_report(spec, out: Path) -> tuple[str, list[Path]]:
-    """Table 1 (md, csv), Figures 2-5 and the knee profiles from the finished studies."""
+    """Table 1 (md, csv), Figures 2-5, the knee profiles and the before/after-tuning gait
+    animation (gait_before_after.gif) from the finished studies."""
     import numpy as np
 
     from hpcjax.report import paper
@@ -52,7 +53,8 @@ def write_report(spec, out: Path) -> tuple[str, list[Path]]:
                           paper={label(a): paper.PAPER_TABLE1[a] for a in bench if a in paper.PAPER_TABLE1},
                           success_split=split)
     f3 = out / "figure3_training_curves.png"
-    paper.figure_curves(f3, bench_runs, "train", f"Figure 3: training on {bt} ground")
+    paper.figure_curves(f3, bench_runs, "train", f"Figure 3: training on {bt} ground",
+                        paper=paper.paper_curve_values({label(a): a for a in bench}))
     f4 = out / "figure4_evaluation_curves.png"
     paper.figure_curves(f4, {label(a): evals[name][2] for a, (name, _, _) in bench.items()}, "eval",
                         f"Figure 4: evaluation pass on {bt} ground (learned policies, no learning or noise; "
@@ -81,7 +83,24 @@ def write_report(spec, out: Path) -> tuple[str, list[Path]]:
         f"impedance row {int(rec['rows'][0])} of {proto['impedances_name']}), one 2.2 s evaluation each, "
         f"the second gait cycle of each knee")
     files.append(fk)
+    from hpcjax.report import animate
+
+    fa = out / "gait_before_after.gif"
+    animate.animate(fa, [jax_tree_index(traces, 0), jax_tree_index(traces, 1)],
+                    ["before tuning: the initial impedance", f"after tuning: the impedance of learning step {k + 1}"],
+                    slope=float(tasks.get(bt).slope),
+                    title=f"{label(ref)} on {bt} ground, trial 1 (seed {int(rec['seeds'][0])}, impedance row "
+                          f"{int(rec['rows'][0])}): one 2.2 s evaluation before and after tuning")
+    files.append(fa)
     return md, files
+
+
+def jax_tree_index(tree, i: int):
+    """Element i of a batched (numpy) pytree."""
+    import jax
+    import numpy as np
+
+    return jax.tree.map(lambda a: np.asarray(a)[i], tree)
 
 
 def _reproduce(args) -> int:

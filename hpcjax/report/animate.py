@@ -251,6 +251,7 @@ def _renderer(model, height: int, width: int):
         return mujoco.Renderer(model, height=height, width=width)
     except Exception as e:  # mujoco.FatalError, ImportError of the GL bindings, RuntimeError of EGL/OSMesa
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        msg = msg if len(msg) <= 100 else msg[:97] + "..."
         raise NoOpenGL(f"--render needs an OpenGL backend and MUJOCO_GL={backend} gives none here ({msg}); "
                        "try MUJOCO_GL=egl or osmesa, or draw the walker with --animate gait.gif") from None
 
@@ -258,8 +259,8 @@ def _renderer(model, height: int, width: int):
 def render(path, trace, slope: float = 0.0, fps: float = 20.0, speed: float = 0.5, width: int = 640,
            height: int = 360, panels: int = 6, model_path=None) -> int:
     """models/walker.xml posed from the trace and drawn by mujoco.Renderer, the camera following
-    the pelvis from the side: a .png (a strip of `panels` frames evenly over the run), a .gif
-    (pillow) or an .mp4 (ffmpeg). The platform is tilted by `slope` on the ramp. Returns the
+    the pelvis from the side: a .png (`panels` frames evenly over the run), a .gif
+    (pillow) or an .mp4 (ffmpeg); a .png is a grid of `panels` frames, 3 per row. The platform is tilted by `slope` on the ramp. Returns the
     number of frames drawn."""
     import mujoco
 
@@ -272,6 +273,9 @@ def render(path, trace, slope: float = 0.0, fps: float = 20.0, speed: float = 0.
         gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "platform")
         m.geom_quat[gid] = [math.cos(-slope / 2), 0.0, math.sin(-slope / 2), 0.0]  # uphill in +x
     m.vis.global_.offwidth, m.vis.global_.offheight = max(width, 640), max(height, 480)
+    m.vis.headlight.ambient[:] = [0.45, 0.45, 0.45]
+    m.vis.headlight.diffuse[:] = [0.7, 0.7, 0.7]
+    m.geom_rgba[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "platform")] = [0.55, 0.6, 0.65, 1.0]
     d = mujoco.MjData(m)
     if path.suffix.lower() == ".png":
         idx = np.linspace(0, len(trace.t) - 1, panels).round().astype(int)
@@ -280,7 +284,7 @@ def render(path, trace, slope: float = 0.0, fps: float = 20.0, speed: float = 0.
     r = _renderer(m, height, width)
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-    cam.distance, cam.azimuth, cam.elevation = 2.6, 90.0, -8.0
+    cam.distance, cam.azimuth, cam.elevation = 2.2, 90.0, -6.0
     frames = []
     try:
         for i in idx:
@@ -306,9 +310,11 @@ def render(path, trace, slope: float = 0.0, fps: float = 20.0, speed: float = 0.
     buf = _io.BytesIO()
     suffix = path.suffix.lower()
     if suffix == ".png":
-        strip = Image.new("RGB", (width * len(images), height))
+        cols = min(3, len(images))
+        rows = -(-len(images) // cols)
+        strip = Image.new("RGB", (width * cols, height * rows), (255, 255, 255))
         for k, im in enumerate(images):
-            strip.paste(im, (k * width, 0))
+            strip.paste(im, ((k % cols) * width, (k // cols) * height))
         strip.save(buf, format="PNG")
     elif suffix == ".gif":
         images[0].save(buf, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)

@@ -1,41 +1,213 @@
-"""Learning-curve figures: mean over seeds with a 95 % band, one line per run."""
-from __future__ import annotations
+"""Learning curves: the one drawing of stage cost, peak error and symmetry per step, used by
+`hpcjax report` (learning_curves.png, evaluation_curves.png) and `hpcjax reproduce`
+(Figures 3, 4 and 5). Also the shared pieces of every figure: axis labels with units,
+integer step ticks, and the paper's values as marked references that never set the axes.
 
+What a curve shows, per run:
+- the thick line: the mean over seeds of each seed's mean over its initial impedances;
+- with fewer than BAND_MIN_SEEDS seeds, one thin line per seed (a band from 2-4 seeds says
+  nothing: a t interval from 2 seeds is 12.7 standard errors wide);
+- with BAND_MIN_SEEDS or more, a band: the 95 % bootstrap percentile interval of that mean
+  (seeds resampled with replacement, fixed generator), which lies inside the range of the
+  seeds' own values, so it never reaches zero on the log axis and nothing is clipped.
+The stage cost starts at learning step 2: step t's stage cost scores the outcome of step
+t - 1's action (hpcjax.train.trial.Record.stage_cost), so step 1 has none.
+"""
+from __future__ import annotations
 
 import numpy as np
 
 from hpcjax.io import save_figure
 from hpcjax.report import metrics
 
-LABELS = {"stage_cost": "stage cost (U / 25)", "peak_error": "peak error (dP / bound)^2", "symmetry": "symmetry |SI| (mean)"}
+CURVES = ("stage_cost", "peak_error", "symmetry")
+TITLES = {"stage_cost": "stage cost", "peak_error": "peak error", "symmetry": "gait asymmetry"}
+YLABELS = {
+    "stage_cost": "stage cost U / 25 (dimensionless)",
+    "peak_error": "peak error: mean (ΔP / failure bound)²\n(dimensionless)",
+    "symmetry": "(|SI stance| + |SI step|) / 2\n(dimensionless)",
+}
+STEP_LABELS = {"train": "learning step", "eval": "evaluation step"}
+BAND_MIN_SEEDS = 5
+BOOTSTRAP = 2000
+STAGE_COST_NOTE = "stage cost starts at step 2 (it scores the outcome of the previous step's action)"
+REFERENCE_STYLE = {"marker": "D", "mfc": "none", "ms": 7, "mew": 1.5}
 
 
-def plot_curves(path, runs: dict, prefix: str = "train", title: str = "") -> None:
-    """runs: {label: records dict}. Writes one PNG with the three criteria side by side."""
+def plt():
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as pyplot
 
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    for label, rec in runs.items():
+    return pyplot
+
+
+def per_seed(curve: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+    """(seeds, steps): each seed's mean over its trials (initial impedances), NaN-aware."""
+    return np.stack([metrics._nanmean(curve[seeds == s], 0) for s in np.unique(seeds)])
+
+
+def bootstrap_band(ps: np.ndarray, level: float = 0.95, n: int = BOOTSTRAP, seed: int = 0):
+    """(lo, hi) per step: the percentile bootstrap interval of the mean over seeds (rows of
+    ps), resampling seeds with replacement. Each resampled mean is a mean of observed values,
+    so the interval stays within [min, max] of the seeds: positive data give a positive band."""
+    rng = np.random.default_rng(seed)
+    k = ps.shape[0]
+    idx = rng.integers(0, k, size=(n, k))
+    means = metrics._nanmean(ps[idx], 1)  # (n, steps)
+    a = (1 - level) / 2
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            lo, hi = np.nanquantile(means, a, axis=0), np.nanquantile(means, 1 - a, axis=0)
+    return lo, hi
+
+
+def integer_steps(ax, first: int = 1, last: int | None = None) -> None:
+    """Integer ticks on a step axis, none beyond the last step (the paper's references may sit
+    to the right of it)."""
+    from matplotlib.ticker import MaxNLocator
+
+    if last is None:
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        return
+    ticks = [int(t) for t in MaxNLocator(integer=True, nbins=8).tick_values(first, last) if first <= t <= last]
+    gap = ticks[1] - ticks[0] if len(ticks) > 1 else 1
+    if not ticks or last - ticks[-1] >= 0.6 * gap:
+        ticks.append(last)
+    ax.set_xticks(ticks)
+
+
+def reference(ax, x, y, colour, label=None, axis: str = "y") -> None:
+    """The paper's value y at x as an open diamond; when y lies outside the axis limits (set by
+    our data, before this is called) a triangle at the edge pointing towards it, with its value
+    written beside it, so the axis is never stretched to the paper's numbers."""
+    lo, hi = ax.get_ylim()
+    log = ax.get_yscale() == "log"
+    inside = lo <= y <= hi
+    if inside:
+        ax.plot([x], [y], linestyle="none", color=colour, label=label, zorder=6, **REFERENCE_STYLE)
+        return
+    up = y > hi
+    edge = hi if up else lo
+    if log:
+        edge = edge / 1.15 if up else edge * 1.15
+    else:
+        edge = edge - 0.03 * (hi - lo) if up else edge + 0.03 * (hi - lo)
+    ax.plot([x], [edge], linestyle="none", marker="^" if up else "v", color=colour, mfc="none", ms=8, mew=1.5,
+            label=label, zorder=6, clip_on=False)
+    ax.annotate(f"paper {y:g}", (x, edge), xytext=(6, -3 if up else 3), textcoords="offset points", fontsize=7,
+                color=colour, va="top" if up else "bottom", annotation_clip=False)
+
+
+def _positive_limits(values, pad: float = 1.6):
+    v = np.concatenate([np.ravel(a) for a in values]) if values else np.array([])
+    v = v[np.isfinite(v) & (v > 0)]
+    if not v.size:
+        return None
+    return v.min() / pad, v.max() * pad
+
+
+def draw_curves(axes, runs: dict, prefix: str = "train", paper: dict | None = None) -> dict:
+    """The three criteria per step on `axes` (three log axes), one colour per run (see the
+    module docstring). paper: {run label: {criterion: (mean, std)}} drawn as references at the
+    last step. Returns {"bands": bool (any run drew a band), "seeds": {label: n}}."""
+    drawn = {k: [] for k in CURVES}
+    info = {"bands": False, "per_seed": False, "seeds": {}}
+    colours = {}
+    last_x = 1
+    for c, (label, rec) in enumerate(runs.items()):
         if f"{prefix}_valid" not in rec:
             continue
+        colour = f"C{c % 10}"
+        colours[label] = colour
         curves = metrics.step_curves(rec, prefix)
-        seeds = rec["seeds"]
-        for ax, (k, c) in zip(axes, curves.items()):
-            with np.errstate(all="ignore"):
-                mean, lo, hi = metrics.band(c, seeds)
-            x = np.arange(1, len(mean) + 1)
-            (line,) = ax.plot(x, mean, lw=1.5, label=f"{label}")
-            ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
-    n_seeds = {len(np.unique(r["seeds"])) for r in runs.values()}
-    n_trials = {len(r["seeds"]) for r in runs.values()}
-    for ax, k in zip(axes, LABELS):
-        ax.set_title(LABELS[k])
-        ax.set_xlabel("learning step" if prefix == "train" else "evaluation step")
+        n_seeds = len(np.unique(rec["seeds"]))
+        info["seeds"][label] = n_seeds
+        for ax, k in zip(axes, CURVES):
+            ps = per_seed(curves[k], rec["seeds"])
+            x = np.arange(1, ps.shape[1] + 1)
+            last_x = max(last_x, int(x[-1]))
+            mean = metrics._nanmean(ps, 0)
+            ax.plot(x, np.where(mean > 0, mean, np.nan), lw=2.0, color=colour, label=label, zorder=3)
+            drawn[k].append(mean)
+            if n_seeds >= BAND_MIN_SEEDS:
+                lo, hi = bootstrap_band(ps)
+                ax.fill_between(x, lo, hi, color=colour, alpha=0.2, lw=0, zorder=2)
+                drawn[k] += [lo, hi]
+                info["bands"] = True
+            elif n_seeds > 1:
+                for row in ps:
+                    ax.plot(x, np.where(row > 0, row, np.nan), lw=0.7, alpha=0.55, color=colour, zorder=2)
+                    drawn[k].append(row)
+                info["per_seed"] = True
+    for ax, k in zip(axes, CURVES):
+        ax.set_title(TITLES[k] + (" (from step 2)" if k == "stage_cost" else ""), fontsize=10)
+        ax.set_xlabel(STEP_LABELS.get(prefix, "step"))
+        ax.set_ylabel(YLABELS[k], fontsize=9)
         ax.set_yscale("log")
+        lim = _positive_limits(drawn[k])
+        if lim:
+            ax.set_ylim(*lim)
+        ax.set_xlim(0.5, last_x + 0.5 + (0.08 * last_x if paper else 0))
+        integer_steps(ax, 1, last_x)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.suptitle((title + " — " if title else "") + f"mean and 95 % CI over seeds (seeds {sorted(n_seeds)}, trials {sorted(n_trials)})", fontsize=10)
+    if paper:
+        xref = last_x + 0.06 * last_x
+        for label, vals in paper.items():
+            if label not in colours or not vals:
+                continue
+            for ax, k in zip(axes, CURVES):
+                v = vals.get(k)
+                if v:
+                    reference(ax, xref, v[0], colours[label])
+        for ax in axes:
+            ax.plot([], [], linestyle="none", color="0.3", **REFERENCE_STYLE,
+                    label="paper, Table 1 (final value)")
+    if colours:
+        axes[0].legend(fontsize=7, loc="best")
+    return info
+
+
+def caption(info: dict) -> str:
+    """What the lines and bands of draw_curves are, in words."""
+    parts = ["thick line: mean over seeds of each seed's mean over its initial impedances"]
+    if info["per_seed"]:
+        parts.append(f"thin lines: each seed (no band from fewer than {BAND_MIN_SEEDS} seeds)")
+    if info["bands"]:
+        parts.append("band: 95 % bootstrap interval of the mean over seeds")
+    parts.append(STAGE_COST_NOTE)
+    return ";\n".join(parts)
+
+
+def counts_text(runs: dict) -> str:
+    """'6 trials per run = 2 seeds × 3 initial impedances' (or one entry per run when they differ)."""
+    def c(r):
+        return len(r["seeds"]), len(np.unique(r["seeds"])), len(np.unique(r["rows"]))
+
+    cs = {c(r) for r in runs.values()}
+    if len(cs) == 1:
+        t, s, i = next(iter(cs))
+        return f"{t} trials per run = {s} seeds × {i} initial impedances"
+    return "trials per run: " + "; ".join(f"{k}: {t} = {s} seeds × {i} impedances" for k, (t, s, i) in
+                                          ((k, c(r)) for k, r in runs.items()))
+
+
+def figure_curves(path, runs: dict, prefix: str, title: str, paper: dict | None = None) -> None:
+    """Stage cost, peak error and symmetry per step of every run, side by side, in one PNG."""
+    runs = {k: r for k, r in runs.items() if f"{prefix}_valid" in r}
+    if not runs:
+        raise ValueError(f"no run has {prefix!r} records to draw")
+    fig, axes = plt().subplots(1, 3, figsize=(15, 4.6))
+    info = draw_curves(axes, runs, prefix, paper)
+    fig.suptitle(f"{title}\n{counts_text(runs)}\n{caption(info)}", fontsize=9)
     save_figure(fig, path, dpi=110)
+
+
+def plot_curves(path, runs: dict, prefix: str = "train", title: str = "") -> None:
+    """`hpcjax report`'s learning_curves.png / evaluation_curves.png: figure_curves of the runs."""
+    what = {"train": "Training", "eval": "Evaluation pass (learned policy, no learning or noise)"}[prefix]
+    figure_curves(path, runs, prefix, f"{what}{': ' + title if title else ''}")

@@ -87,11 +87,15 @@ def plot_knees(path, trace, g, title: str = "") -> None:
             ax.axvline(feats.transitions[0], color="0.3", ls="--", lw=0.8)
             ax.axvline(feats.transitions[4], color="0.3", ls="--", lw=0.8)
             ax.plot(feats.peak_time, np.degrees(feats.peak), "o", color="crimson", ms=5, label="peaks (analysed cycle)")
-        ax.set_ylabel(f"{name}\nangle (deg)")
+        ax.set_ylabel(f"{name}\nangle (deg, flexion negative)")
         ax.grid(alpha=0.3)
     axes[1].set_xlabel("time (s)")
     handles = [Patch(color=c, label=p) for c, p in zip(PHASE_COLOURS, PHASES)]
     axes[0].legend(handles=handles, loc="lower left", ncol=4, fontsize=8, framealpha=0.8)
-    status = ", ".join(f"{p} {int(s):+d}" for p, s in zip(PHASES, g.status))
-    fig.suptitle((title + "  " if title else "") + f"valid={bool(g.valid)}  status: {status}", fontsize=10)
+    words = {1: "in band", 0: "out of band", -1: "failed"}
+    if bool(g.valid):
+        status = "phases vs the intact knee: " + ", ".join(f"{p} {words[int(s)]}" for p, s in zip(PHASES, g.status))
+    else:
+        status = f"no valid gait ({INVALID_REASONS[int(g.invalid_reason)]})"
+    fig.suptitle((title + "\n" if title else "") + status + "; dashed lines: the analysed cycle", fontsize=10)
     save_figure(fig, path, dpi=120)

@@ -46,11 +46,12 @@ CRITERION_NAMES = {
     "success_rate": "success rate",
 }
 CURVES = ("stage_cost", "peak_error", "symmetry")
-CURVE_LABELS = {"stage_cost": "stage cost (U / 25)", "peak_error": "peak error (ΔP / bound)²",
-                "symmetry": "symmetry (|SI_stance| + |SI_step|) / 2"}
 CSV_FIELDS = ("table", "study", "algorithm", "task", "pass", "criterion", "trials", "seeds", "initial_impedances",
               "n", "mean", "std", "ci95_low", "ci95_high", "paper_mean", "paper_std", "test", "n_pairs",
               "statistic", "p_value", "p_holm", "median_diff")
+
+
+STATUS_WORDS = {1: "in the success band", 0: "outside the success band", -1: "beyond the failure bound"}
 
 
 def algo_label(name: str) -> str:
@@ -91,13 +92,7 @@ def describe_criterion(rec: dict, criterion: str, prefix: str = "train", success
     that converged; success rate (read from success_split, default `prefix`) with the
     Clopper-Pearson exact interval (a proportion)."""
     if criterion == "success_rate":
-        from scipy import stats
-
-        s = _success(rec, success_split or prefix)
-        n, k = len(s), int(np.sum(s))
-        ci = stats.binomtest(k, n).proportion_ci(0.95, method="exact") if n else None
-        return {"mean": k / n if n else None, "std": float(np.std(s, ddof=1)) if n > 1 else 0.0, "n": n,
-                "ci95": [ci.low, ci.high] if ci else [None, None]}
+        return metrics.describe_proportion(_success(rec, success_split or prefix))
     return metrics.describe(metrics.per_trial(rec, prefix)[criterion])
 
 
@@ -361,118 +356,119 @@ def write_table(out_dir, table: dict, reference: str, protocol: dict) -> str:
 
 
 # ----------------------------------------------------------------------------- figures
+# The learning curves (Figures 3-5, top) are hpcjax.report.curves, the same code as
+# `hpcjax report`'s learning_curves.png.
 
 
 def _plt():
-    import matplotlib
+    from hpcjax.report import curves
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return curves.plt()
 
 
 def _counts_text(runs: dict) -> str:
-    c = {counts(r) for r in runs.values()}
-    if len(c) == 1:
-        t, s, i = next(iter(c))
-        return f"{t} trials each = {s} seeds × {i} initial impedances"
-    return "trials (seeds × impedances): " + ", ".join(f"{k} {t} ({s}×{i})" for k, (t, s, i) in
-                                                      ((k, counts(r)) for k, r in runs.items()))
+    from hpcjax.report import curves
+
+    return curves.counts_text(runs)
 
 
-def draw_curves(axes, runs: dict, prefix: str) -> None:
-    """One line per run (mean over seeds of the per-seed mean over impedances) and its 95 % t
-    band over seeds, on the three curve criteria."""
-    for label, rec in runs.items():
-        curves = metrics.step_curves(rec, prefix)
-        for ax, k in zip(axes, CURVES):
-            with np.errstate(all="ignore"):
-                mean, lo, hi = metrics.band(curves[k], rec["seeds"])
-            x = np.arange(1, len(mean) + 1)
-            mean = np.where(mean > 0, mean, np.nan)  # log axis
-            floor = 0.1 * np.nanmin(mean) if np.any(np.isfinite(mean)) else np.nan
-            lo = np.where(np.isfinite(mean), np.maximum(lo, floor), np.nan)  # a band reaching <= 0 is drawn to the floor
-            (line,) = ax.plot(x, mean, lw=1.5, label=label)
-            ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
-    for ax, k in zip(axes, CURVES):
-        ax.set_title(CURVE_LABELS[k], fontsize=10)
-        ax.set_xlabel("learning step" if prefix == "train" else "evaluation step")
-        ax.set_yscale("log")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
+def paper_curve_values(labels_to_algos: dict) -> dict:
+    """{run label: {criterion: (mean, std)}} of the paper's Table 1 for the curve criteria."""
+    return {lab: {c: PAPER_TABLE1[a][c] for c in CURVES if PAPER_TABLE1[a].get(c)}
+            for lab, a in labels_to_algos.items() if a in PAPER_TABLE1}
 
 
 def draw_outcomes(ax_conv, ax_succ, runs: dict, steps: int, paper: dict | None = None,
                   success_split: str = "train") -> None:
-    """Convergence steps of the converged trials (points, mean and 95 % t CI) and success rate
-    (bar, Clopper-Pearson 95 % CI) per run; the paper's values as open diamonds."""
+    """Convergence steps of the converged trials (one dot each; the mean as a bar, with its 95 %
+    t CI only from 5 or more converged trials) and success rate (bar, Clopper-Pearson 95 % CI,
+    exact at any n) per run; the paper's values as open diamonds, or edge triangles with their
+    value when they lie beyond the axis our data set."""
+    from hpcjax.report import curves
+
     names = list(runs)
     rng = np.random.default_rng(0)
+    conv_top = 1.0
+    means, conv_ticks, succ_ticks = [], [], []
     for i, (label, rec) in enumerate(runs.items()):
         conv = metrics.per_trial(rec)["convergence_steps"]
         conv = conv[np.isfinite(conv)]
         if conv.size:
-            ax_conv.plot(i + rng.uniform(-0.15, 0.15, conv.size), conv, ".", color="0.55", ms=4)
+            ax_conv.plot(i + rng.uniform(-0.12, 0.12, conv.size), conv, "o", color="C0", alpha=0.5, ms=4,
+                         label="one converged trial" if not means else None)
+            conv_top = max(conv_top, float(conv.max()))
         d = describe_criterion(rec, "convergence_steps")
         if d["mean"] is not None:
-            ax_conv.errorbar(i, d["mean"], yerr=[[d["mean"] - d["ci95"][0]], [d["ci95"][1] - d["mean"]]], fmt="o",
-                             color="C0", capsize=4)
-        ax_conv.annotate(f"n={conv.size}", (i, 0.98), xycoords=("data", "axes fraction"), ha="center", va="top", fontsize=8)
+            ax_conv.hlines(d["mean"], i - 0.3, i + 0.3, color="k", lw=2, label="mean" if not means else None)
+            means.append(d["mean"])
+            if d["n"] >= curves.BAND_MIN_SEEDS:
+                ax_conv.errorbar(i, d["mean"], yerr=[[d["mean"] - d["ci95"][0]], [d["ci95"][1] - d["mean"]]],
+                                 fmt="none", color="k", capsize=4)
+                conv_top = max(conv_top, d["ci95"][1])
         s = describe_criterion(rec, "success_rate", success_split=success_split)
         ax_succ.bar(i, s["mean"], color="C0", alpha=0.6)
         ax_succ.errorbar(i, s["mean"], yerr=[[s["mean"] - s["ci95"][0]], [s["ci95"][1] - s["mean"]]], fmt="none",
-                         color="k", capsize=4)
-        p = (paper or {}).get(label)
-        if p and p.get("convergence_steps"):
-            ax_conv.plot(i + 0.25, p["convergence_steps"][0], "D", mfc="none", color="crimson", ms=7)
-        if p and p.get("success_rate"):
-            ax_succ.plot(i + 0.25, p["success_rate"][0], "D", mfc="none", color="crimson", ms=7)
-    for ax in (ax_conv, ax_succ):
-        ax.set_xticks(range(len(names)), names, fontsize=8)
+                         color="k", capsize=4, label="95 % Clopper–Pearson CI" if i == 0 else None)
+        conv_ticks.append(f"{label}\n{conv.size} of {len(rec['seeds'])} converged")
+        succ_ticks.append(f"{label}\n{int(round(s['mean'] * s['n']))} of {s['n']} succeeded")
+    for ax, ticks in ((ax_conv, conv_ticks), (ax_succ, succ_ticks)):
+        ax.set_xticks(range(len(names)), ticks, fontsize=8)
         ax.set_xlim(-0.6, len(names) - 0.4)
         ax.grid(alpha=0.3, axis="y")
-    ax_conv.set_ylabel("convergence steps (converged trials)")
-    top = max([steps] + [p["convergence_steps"][0] for p in (paper or {}).values() if p.get("convergence_steps")])
-    ax_conv.set_ylim(0, 1.05 * top)
-    ax_succ.set_ylabel("success rate" + (" (evaluation pass)" if success_split == "eval" else " (converged in training)"))
-    ax_succ.set_ylim(0, 1.05)
+    from matplotlib.ticker import MaxNLocator
+
+    ax_conv.yaxis.set_major_locator(MaxNLocator(integer=True))
+    ax_conv.set_ylabel("learning steps to convergence\n(converged trials only)")
+    ax_conv.set_title("convergence: learning steps until every phase held the success band", fontsize=9)
+    ax_conv.set_ylim(0, max(1.15 * conv_top, 1.0) if means or conv_top > 1 else steps)
+    ax_succ.set_ylabel("success rate (fraction of trials)")
+    ax_succ.set_title("success rate: " + ("the learned policy holds the band in the evaluation pass"
+                                          if success_split == "eval" else "the trial converged in training"), fontsize=9)
+    ax_succ.set_ylim(0, 1.1)
     if paper:
-        ax_succ.plot([], [], "D", mfc="none", color="crimson", label="paper")
-        ax_succ.legend(fontsize=8)
+        for i, label in enumerate(names):
+            p = paper.get(label) or {}
+            if p.get("convergence_steps"):
+                curves.reference(ax_conv, i + 0.3, p["convergence_steps"][0], "crimson")
+            if p.get("success_rate"):
+                curves.reference(ax_succ, i + 0.3, p["success_rate"][0], "crimson")
+        for ax in (ax_conv, ax_succ):
+            ax.plot([], [], linestyle="none", color="crimson", **curves.REFERENCE_STYLE,
+                    label="paper, Table 1 (▲ beyond the axis)")
+    for ax in (ax_conv, ax_succ):
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=3, frameon=False)
 
 
 def figure_outcomes(path, runs: dict, steps: int, title: str, paper: dict | None = None,
                     success_split: str = "train") -> None:
     """Figure 2: convergence steps and success rate per algorithm."""
     plt = _plt()
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 5.2))
     draw_outcomes(a, b, runs, steps, paper, success_split)
-    fig.suptitle(f"{title}\n{_counts_text(runs)}; {steps} learning steps; error bars: 95 % CI "
-                 "(t over converged trials; Clopper–Pearson for success)", fontsize=9)
+    fig.suptitle(f"{title}\n{_counts_text(runs)}; up to {steps} learning steps\nthe convergence axis is set by "
+                 "our trials: a paper value beyond it is a triangle at the edge with its number", fontsize=9)
     save_figure(fig, path, dpi=110)
 
 
-def figure_curves(path, runs: dict, prefix: str, title: str) -> None:
-    """Figures 3 and 4: stage cost, peak error and symmetry per step, mean and 95 % band over seeds."""
-    plt = _plt()
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
-    draw_curves(axes, runs, prefix)
-    fig.suptitle(f"{title}\n{_counts_text(runs)}; line: mean over seeds of the mean over impedances; "
-                 "band: 95 % t CI over seeds", fontsize=9)
-    save_figure(fig, path, dpi=110)
+def figure_curves(path, runs: dict, prefix: str, title: str, paper: dict | None = None) -> None:
+    """Figures 3 and 4: hpcjax.report.curves.figure_curves (the code of `hpcjax report`)."""
+    from hpcjax.report import curves
+
+    curves.figure_curves(path, runs, prefix, title, paper)
 
 
 def figure_reliability(path, runs: dict, steps: int, title: str, success_split: str = "train") -> None:
     """Figure 5: training curves (top) and convergence / success (bottom) per task."""
+    from hpcjax.report import curves
+
     plt = _plt()
-    fig = plt.figure(figsize=(14, 8))
+    fig = plt.figure(figsize=(15, 8.6))
     gs = fig.add_gridspec(2, 6)
     top = [fig.add_subplot(gs[0, 2 * i: 2 * i + 2]) for i in range(3)]
-    draw_curves(top, runs, "train")
+    info = curves.draw_curves(top, runs, "train")
     draw_outcomes(fig.add_subplot(gs[1, :3]), fig.add_subplot(gs[1, 3:]), runs, steps, success_split=success_split)
-    fig.suptitle(f"{title}\n{_counts_text(runs)}; {steps} learning steps; bands: 95 % t CI over seeds; "
-                 "error bars: 95 % CI (t / Clopper–Pearson)", fontsize=9)
+    fig.suptitle(f"{title}\n{_counts_text(runs)}; up to {steps} learning steps\n{curves.caption(info)}", fontsize=9)
     save_figure(fig, path, dpi=110)
 
 
@@ -522,7 +518,8 @@ def figure_knee_profiles(path, traces, gaits, labels, title: str) -> None:
             x, y, ok = _cycle(tr.t, tr.q[:, col], feats)
             complete &= ok
             ax.plot(x, y, style, lw=1.6, label=name)
-        txt = "\n".join(f"{p}: ΔP {e:+.2f}°, status {int(s):+d}" for p, e, s in zip(PHASES, g.peak_err_deg, g.status))
+        txt = "peak difference, prosthetic − intact:\n" + "\n".join(
+            f"{p}: {e:+.2f}°, {STATUS_WORDS.get(int(s), 'no valid gait')}" for p, e, s in zip(PHASES, g.peak_err_deg, g.status))
         ax.text(0.02, 0.03, txt, transform=ax.transAxes, fontsize=8, family="monospace", va="bottom",
                 bbox={"fc": "white", "alpha": 0.8, "lw": 0})
         ax.set_title(label, fontsize=9)
