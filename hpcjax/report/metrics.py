@@ -13,7 +13,8 @@ convergence, or the end of training):
   band in >= 7 of its last 10 steps (the learned policy holds the gait); success_rate is the mean;
 - safety_resets: learning steps with any safety reset.
 summary() also counts the evaluations without a usable gait by reason (invalid_evaluations).
-Aggregates: mean, std (ddof 1), n and a 95 % t confidence interval of the mean.
+Aggregates: mean, std (ddof 1), n and a 95 % t confidence interval of the mean; the success rate
+with the Clopper-Pearson exact interval (describe_proportion).
 """
 from __future__ import annotations
 
@@ -89,10 +90,26 @@ def describe(values) -> dict:
     return {"mean": mean, "std": std, "n": n, "ci95": [mean - half, mean + half]}
 
 
+def describe_proportion(successes) -> dict:
+    """mean (the rate), std (ddof 1), n and the Clopper-Pearson exact 95 % interval of a
+    success rate: the one interval of a proportion everywhere (summary.json, Table 1, figures);
+    unlike a t interval it stays within [0, 1] and is not [0, 0] at 0 of n."""
+    from scipy import stats
+
+    s = np.asarray(successes, dtype=np.float64)
+    s = s[np.isfinite(s)]
+    n, k = int(s.size), int(np.sum(s))
+    if n == 0:
+        return {"mean": None, "std": None, "n": 0, "ci95": [None, None]}
+    ci = stats.binomtest(k, n).proportion_ci(0.95, method="exact")
+    return {"mean": k / n, "std": float(np.std(s, ddof=1)) if n > 1 else 0.0, "n": n,
+            "ci95": [float(ci.low), float(ci.high)]}
+
+
 def summary(rec: dict, prefix: str = "train", window: int = 10) -> dict:
     t = per_trial(rec, prefix, window)
     out = {k: describe(v) for k, v in t.items() if k != "success"}
-    out["success_rate"] = describe(t["success"])
+    out["success_rate"] = describe_proportion(t["success"])
     out["trials"] = int(len(t["success"]))
     out["seeds"] = int(len(np.unique(rec["seeds"])))
     out["initial_impedances"] = int(len(np.unique(rec["rows"])))
