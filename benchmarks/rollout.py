@@ -91,7 +91,9 @@ def jax_bench(batches, repeats: int, devices: int = 1) -> dict:
     import jax
     import numpy as np
 
-    import hpcjax  # noqa: F401  (float64, cache settings)
+    import hpcjax
+
+    hpcjax.configure()  # float64, cache settings
     from hpcjax.env import rollout
     from hpcjax.sim import model, tasks
 

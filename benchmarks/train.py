@@ -71,7 +71,9 @@ def _describe(dev) -> str:
 def _setup(algo_name: str):
     import jax
 
-    import hpcjax  # noqa: F401  (float64, cache settings)
+    import hpcjax
+
+    hpcjax.configure()  # float64, cache settings
     from hpcjax.learn import registry
     from hpcjax.sim import model
     from hpcjax.train import trial

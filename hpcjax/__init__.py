@@ -1,16 +1,52 @@
 """hpcjax: a JAX engine for human-prosthesis collaboration (HPC) on a planar FS-IC walker.
 
-Double precision is switched on at import: the walker's contact is stiff and the fidelity
-bounds (0.5 deg, 5 ms) are met in float64; float32 drifts over 2,200 implicit steps.
+`import hpcjax` changes no global JAX setting. The simulator needs double precision (the
+walker's contact is stiff and the fidelity bounds, 0.5 deg and 5 ms, are met in float64;
+float32 drifts over 2,200 implicit steps), so before computing call
+
+    import hpcjax
+    hpcjax.configure()        # float64 and the persistent compilation cache
+    # or only hpcjax.enable_x64()
+
+Every `hpcjax` command, the tests and the benchmarks do; `hpcjax.sim.model.load()` refuses
+to build a walker while float64 is off, so nothing computes in float32 by accident.
+
+`hpcjax.load(folder)` reads a train run, a sweep or a reproduction into pandas DataFrames
+(`hpcjax.report.tables`).
 """
 import os as _os
 
-import jax as _jax
-
-_jax.config.update("jax_enable_x64", True)
-if not _os.environ.get("HPCJAX_NO_CACHE"):
-    _cache = _os.environ.get("HPCJAX_CACHE_DIR", _os.path.join(_os.path.expanduser("~"), ".cache", "hpcjax", "jax"))
-    _jax.config.update("jax_compilation_cache_dir", _cache)
-    _jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-
 __version__ = "0.1.0"
+
+
+def enable_x64() -> None:
+    """Switch JAX to 64-bit floats for this process (jax_enable_x64)."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+
+
+def default_cache_dir() -> str:
+    """HPCJAX_CACHE_DIR, else ~/.cache/hpcjax/jax."""
+    return _os.environ.get("HPCJAX_CACHE_DIR", _os.path.join(_os.path.expanduser("~"), ".cache", "hpcjax", "jax"))
+
+
+def configure(x64: bool = True, cache: bool | str = True) -> None:
+    """The process-wide JAX settings hpcjax runs under: float64 (x64) and the persistent
+    compilation cache in `cache` (a folder; True: default_cache_dir(); off when False or
+    when HPCJAX_NO_CACHE is set). Idempotent; every command calls it first."""
+    import jax
+
+    if x64:
+        enable_x64()
+    if cache and not _os.environ.get("HPCJAX_NO_CACHE"):
+        jax.config.update("jax_compilation_cache_dir", cache if isinstance(cache, str) else default_cache_dir())
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def load(folder):
+    """A finished (or unfinished) train run, sweep or reproduce folder as tidy pandas
+    DataFrames: see hpcjax.report.tables.load."""
+    from hpcjax.report import tables
+
+    return tables.load(folder)

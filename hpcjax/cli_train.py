@@ -48,9 +48,16 @@ def _report(args) -> int:
     from hpcjax.report import curves
     from hpcjax.run import results
 
+    from hpcjax.report import tables
+
     runs, written = {}, []
-    for d in args.runs:  # a sweep folder gives one run per group and hyper-parameter point
-        d = Path(d)
+    folders = []
+    for d in map(Path, args.runs):  # a reproduction gives one run per study
+        kind = tables.kind_of(d)
+        folders += [(s, f"{d.name}/{s.name}") for s in tables.study_folders(d)] if kind == "reproduce" else [(d, None)]
+        if kind == "reproduce" and not tables.study_folders(d):
+            print(f"{d}: reproduction with no study started yet")
+    for d, label in folders:  # a sweep folder gives one run per group and hyper-parameter point
         if not (d / "summary.json").exists() and (d / "metrics.csv").is_file():  # still running (or killed)
             from hpcjax.report import progress
 
@@ -60,8 +67,14 @@ def _report(args) -> int:
                                          f"{d.name}, unfinished: metrics of each finished chunk up to step {last}"))
             print(f"{d}: unfinished run, metrics of its chunks up to learning step {last} (metrics.csv)")
             continue
-        runs.update(results.report_runs(d))
+        if not (d / "summary.json").exists() and not (d / "sweep.json").exists():
+            print(f"{d}: no finished chunk yet (neither metrics.csv nor summary.json); nothing to draw")
+            continue
+        found = results.report_runs(d)
+        runs.update({label: v for v in found.values()} if label and len(found) == 1 else found)
     if not runs:
+        if not written:
+            raise ValueError(f"nothing to report yet in {', '.join(args.runs)}: no run has finished a chunk")
         print("\nwrote " + ", ".join(map(str, written)))
         return 0
     print("Training (final 10 active steps; mean ± std over trials)\n")
@@ -71,10 +84,10 @@ def _report(args) -> int:
         print(report_table(runs, "eval"))
     out = Path(args.out) if args.out else Path(args.runs[0])
     recs = {k: r for k, (_, r) in runs.items()}
-    curves.plot_curves(out / "learning_curves.png", recs, "train", "training")
+    curves.plot_curves(out / "learning_curves.png", recs, "train")
     written.append(out / "learning_curves.png")
     if any("eval_valid" in r for r in recs.values()):
-        curves.plot_curves(out / "evaluation_curves.png", recs, "eval", "evaluation")
+        curves.plot_curves(out / "evaluation_curves.png", recs, "eval")
         written.append(out / "evaluation_curves.png")
     print("\nwrote " + ", ".join(map(str, written)))
     return 0

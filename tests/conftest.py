@@ -8,7 +8,9 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-import hpcjax  # noqa: E402,F401  (float64, compilation cache)
+import hpcjax  # noqa: E402
+
+hpcjax.configure()  # float64 and the compilation cache, as every command does
 from hpcjax.env import rollout  # noqa: E402
 from hpcjax.sim import model, tasks  # noqa: E402
 

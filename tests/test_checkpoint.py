@@ -229,7 +229,8 @@ CHILD = textwrap.dedent(
     """
     import sys, time
     import jax, jax.numpy as jnp, numpy as np
-    import hpcjax  # float64
+    import hpcjax
+    hpcjax.configure()  # float64
     from hpcjax.run.checkpoint import Checkpointer
 
     N = 2_000_000  # 16 MB of float64 + 8 MB int32 + 2 MB bool per checkpoint

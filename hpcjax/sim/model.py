@@ -75,8 +75,19 @@ def load_mujoco(path: str | None = None) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_path(str(path or MODEL_PATH))
 
 
-@functools.lru_cache(maxsize=4)
 def load(path: str | None = None) -> Walker:
+    """The walker of models/walker.xml (or `path`). Refused while JAX computes in float32:
+    the simulator's fidelity needs float64 (call hpcjax.configure() or hpcjax.enable_x64())."""
+    import jax
+
+    if not jax.config.jax_enable_x64:
+        raise RuntimeError("hpcjax needs float64: call hpcjax.configure() (or hpcjax.enable_x64()) before "
+                           "building the walker; `import hpcjax` changes no JAX setting by itself")
+    return _load(path)
+
+
+@functools.lru_cache(maxsize=4)
+def _load(path: str | None = None) -> Walker:
     m = load_mujoco(path)
     bid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)
     gid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)
