@@ -123,10 +123,18 @@ def test_table1_every_algorithm_and_criterion(done):
 
 def test_figures_and_timing(done):
     import matplotlib.image as mpimg
+    from PIL import Image
 
     _, out, r = done
     names = ["figure2_convergence_success.png", "figure3_training_curves.png", "figure4_evaluation_curves.png",
              "figure5_reliability.png", "knee_profiles.png"]
+    gif = Image.open(out / "gait_before_after.gif")  # the before/after-tuning walker
+    assert gif.n_frames >= 20 and gif.size[0] > 1.8 * gif.size[1]
+    frames = []
+    for k in (0, gif.n_frames // 2):
+        gif.seek(k)
+        frames.append(np.asarray(gif.convert("RGB"), dtype=np.int16))
+    assert all(f.std() > 20 for f in frames) and np.abs(frames[0] - frames[1]).max() > 0
     for n in names:
         p = out / n
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 20_000, n
@@ -135,11 +143,26 @@ def test_figures_and_timing(done):
     info = r.info
     assert set(info["studies"]) == {f"level_{a}" for a in ALGOS} | {"ramp_cmarl"}
     assert info["total_s"] > 0 and all(s["wall_s"] > 0 and not s["skipped"] for s in info["studies"].values())
-    assert sorted(info["files"]) == sorted(["table1.md", "table1.csv", *names])
+    assert sorted(info["files"]) == sorted(["table1.md", "table1.csv", *names, "gait_before_after.gif"])
     assert "wall time" in r.stdout and r.stdout.count("learning steps/s") == len(ALGOS) + 1
     for study in info["studies"]:
         d = out / study
         assert (d / "records.npz").is_file() and (d / "summary.json").is_file() and (d / "checkpoints").is_dir()
+
+
+def test_load_and_report_a_reproduction(done, tmp_path, capsys):
+    import hpcjax
+    from hpcjax import cli
+
+    _, out, _ = done
+    r = hpcjax.load(out)
+    studies = {f"level_{a}" for a in ALGOS} | {"ramp_cmarl"}
+    assert r.kind == "reproduce" and set(r.trials["run"]) == studies == set(r.summary)
+    assert set(r.trials["split"]) == {"train", "eval"} and set(r.steps["metric"]) >= {"stage_cost", "in_band"}
+    assert cli.main(["report", str(out), "--out", str(tmp_path)]) == 0  # one run per study
+    text = capsys.readouterr().out
+    assert all(f"| {out.name}/{s} |" in text for s in studies)
+    assert (tmp_path / "learning_curves.png").stat().st_size > 20_000
 
 
 def test_rerun_skips_finished_and_resumes_unfinished(done):

@@ -379,6 +379,22 @@ def test_report_reads_a_sweep_folder(single, tmp_path, capsys):
         assert (tmp_path / name).stat().st_size > 20_000
 
 
+def test_load_a_sweep(single):
+    import hpcjax
+
+    r = hpcjax.load(single)
+    assert r.kind == "sweep"
+    t = r.trials
+    assert {"learn.lr_critic", "sim.sensor_noise_deg", "seed", "row", "split", "metric", "value"} <= set(t.columns)
+    assert set(t["task"]) == {"level", "fast"}
+    assert t["run"].nunique() == sum(len(g["points"]) for g in r.summary["groups"].values())
+    rows = results.read_results(single / "results.csv")  # the same numbers as the sweep's own table
+    assert len(rows) == len(t)
+    assert np.allclose(np.sort([x["value"] for x in rows]), np.sort(t["value"].to_numpy()), equal_nan=True)
+    assert set(r.steps["metric"]) == {"stage_cost", "peak_error", "symmetry", "valid", "active", "safety_reset",
+                                      "in_band"}
+
+
 def test_variants_are_groups_with_their_own_programs(tmp_path):
     """[variants]: static settings (rule switches) as separate groups, each compiled for itself;
     a variant that changes nothing gives the plain sweep's records bit for bit."""

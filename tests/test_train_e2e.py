@@ -153,3 +153,23 @@ def test_malformed_config_is_refused(tmp_path):
     bad.write_text('{"learn": {"lr_critic": 0.1, "lr_cirtic": 2}}')
     r = subprocess.run(_cmd(tmp_path / "x", "--config", str(bad)), capture_output=True, text=True)
     assert r.returncode == 2 and "lr_cirtic" in r.stderr
+
+
+def test_load_a_train_run(uninterrupted):
+    """hpcjax.load gives the run's tidy tables; train wrote the same long tables beside records.npz."""
+    import pandas as pd
+
+    import hpcjax
+
+    r = hpcjax.load(uninterrupted)
+    assert r.kind == "run" and r.summary["cmarl"]["train"]["trials"] == 4
+    t, s = r.trials, r.steps
+    assert set(t["split"]) == {"train", "eval"} and set(t["seed"]) == {0, 1} and set(t["row"]) == {0, 1}
+    assert len(t) == 4 * 2 * 6 and (t["algo"] == "cmarl").all() and (t["task"] == "level").all()
+    assert len(s) == 4 * (60 + 4) * 7 and s["step"].min() == 1 and s["step"].max() == 60
+    rate = t.query("split == 'train' and metric == 'success'")["value"].mean()
+    assert rate == r.summary["cmarl"]["train"]["success_rate"]["mean"]
+    written = pd.read_csv(uninterrupted / "trials.csv")
+    assert written[["seed", "row", "split", "metric"]].equals(t[["seed", "row", "split", "metric"]])
+    assert np.allclose(written["value"], t["value"], equal_nan=True)
+    assert len(pd.read_csv(uninterrupted / "steps.csv.gz")) == len(s)

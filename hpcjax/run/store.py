@@ -182,6 +182,8 @@ class RunStore:
         d = self.folder(group)
         save_records(d / "records.npz", result.trials, result.records, result.eval)
         summ = results.run_summary(group, load_records(d / "records.npz"), result.timing, self.spec.eval_steps)
+        from hpcjax.report import tables  # trials.csv, steps.csv.gz: the long tables of hpcjax.load
+        tables.write_run_tables(d)
         write_json(d / "summary.json", summ)
         return summ
 
