@@ -97,5 +97,5 @@ def plot_knees(path, trace, g, title: str = "") -> None:
         status = "phases vs the intact knee: " + ", ".join(f"{p} {words[int(s)]}" for p, s in zip(PHASES, g.status))
     else:
         status = f"no valid gait ({INVALID_REASONS[int(g.invalid_reason)]})"
-    fig.suptitle((title + "\n" if title else "") + status + "; dashed lines: the analysed cycle", fontsize=10)
+    fig.suptitle((title + "\n" if title else "") + status + "; dashed lines: the heel strikes that bound the analysed cycle", fontsize=10)
     save_figure(fig, path, dpi=120)
