@@ -123,16 +123,3 @@ def invalid_counts(reason) -> dict:
     from hpcjax.env.rollout import INVALID_REASONS
 
     return {name: int(np.sum(np.asarray(reason) == code)) for code, name in enumerate(INVALID_REASONS) if code > 0}
-
-
-def band(curve: np.ndarray, seeds: np.ndarray):
-    """Mean over seeds (of the per-seed mean over impedances) and its 95 % t band, per step."""
-    from scipy import stats
-
-    per_seed = np.stack([_nanmean(curve[seeds == s], 0) for s in np.unique(seeds)])
-    n = np.sum(np.isfinite(per_seed), axis=0)
-    mean = _nanmean(per_seed, 0)
-    dev = np.where(np.isfinite(per_seed), per_seed - mean, 0.0)
-    std = np.sqrt(np.sum(dev**2, axis=0) / np.maximum(n - 1, 1))
-    half = np.where(n > 1, stats.t.ppf(0.975, np.maximum(n - 1, 1)) * std / np.sqrt(np.maximum(n, 1)), 0.0)
-    return mean, mean - half, mean + half
