@@ -13,7 +13,8 @@ convergence, or the end of training):
   band in >= 7 of its last 10 steps (the learned policy holds the gait); success_rate is the mean;
 - safety_resets: learning steps with any safety reset.
 summary() also counts the evaluations without a usable gait by reason (invalid_evaluations).
-Aggregates: mean, std (ddof 1), n and a 95 % t confidence interval of the mean.
+Aggregates: mean, std (ddof 1), n and a 95 % t confidence interval of the mean; the success rate
+with the Clopper-Pearson exact interval (describe_proportion).
 """
 from __future__ import annotations
 
@@ -89,10 +90,26 @@ def describe(values) -> dict:
     return {"mean": mean, "std": std, "n": n, "ci95": [mean - half, mean + half]}
 
 
+def describe_proportion(successes) -> dict:
+    """mean (the rate), std (ddof 1), n and the Clopper-Pearson exact 95 % interval of a
+    success rate: the one interval of a proportion everywhere (summary.json, Table 1, figures);
+    unlike a t interval it stays within [0, 1] and is not [0, 0] at 0 of n."""
+    from scipy import stats
+
+    s = np.asarray(successes, dtype=np.float64)
+    s = s[np.isfinite(s)]
+    n, k = int(s.size), int(np.sum(s))
+    if n == 0:
+        return {"mean": None, "std": None, "n": 0, "ci95": [None, None]}
+    ci = stats.binomtest(k, n).proportion_ci(0.95, method="exact")
+    return {"mean": k / n, "std": float(np.std(s, ddof=1)) if n > 1 else 0.0, "n": n,
+            "ci95": [float(ci.low), float(ci.high)]}
+
+
 def summary(rec: dict, prefix: str = "train", window: int = 10) -> dict:
     t = per_trial(rec, prefix, window)
     out = {k: describe(v) for k, v in t.items() if k != "success"}
-    out["success_rate"] = describe(t["success"])
+    out["success_rate"] = describe_proportion(t["success"])
     out["trials"] = int(len(t["success"]))
     out["seeds"] = int(len(np.unique(rec["seeds"])))
     out["initial_impedances"] = int(len(np.unique(rec["rows"])))
@@ -106,16 +123,3 @@ def invalid_counts(reason) -> dict:
     from hpcjax.env.rollout import INVALID_REASONS
 
     return {name: int(np.sum(np.asarray(reason) == code)) for code, name in enumerate(INVALID_REASONS) if code > 0}
-
-
-def band(curve: np.ndarray, seeds: np.ndarray):
-    """Mean over seeds (of the per-seed mean over impedances) and its 95 % t band, per step."""
-    from scipy import stats
-
-    per_seed = np.stack([_nanmean(curve[seeds == s], 0) for s in np.unique(seeds)])
-    n = np.sum(np.isfinite(per_seed), axis=0)
-    mean = _nanmean(per_seed, 0)
-    dev = np.where(np.isfinite(per_seed), per_seed - mean, 0.0)
-    std = np.sqrt(np.sum(dev**2, axis=0) / np.maximum(n - 1, 1))
-    half = np.where(n > 1, stats.t.ppf(0.975, np.maximum(n - 1, 1)) * std / np.sqrt(np.maximum(n, 1)), 0.0)
-    return mean, mean - half, mean + half
