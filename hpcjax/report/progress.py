@@ -31,24 +31,16 @@ LABELS = {
 }
 
 
-def clopper_pearson(k: int, n: int) -> tuple[float, float]:
-    """Exact 95 % interval of a binomial proportion k/n."""
-    from scipy import stats
-
-    if n == 0:
-        return float("nan"), float("nan")
-    ci = stats.binomtest(int(k), int(n)).proportion_ci(0.95, method="exact")
-    return float(ci.low), float(ci.high)
-
-
 def _over_trials(values) -> dict:
     d = metrics.describe(values)
     return {"mean": d["mean"], "ci_low": d["ci95"][0], "ci_high": d["ci95"][1], "n": d["n"]}
 
 
-def _fraction(k: int, n: int) -> dict:
-    lo, hi = clopper_pearson(k, n)
-    return {"mean": k / n if n else float("nan"), "ci_low": lo, "ci_high": hi, "n": int(n)}
+def _fraction(hits) -> dict:
+    d = metrics.describe_proportion(np.ravel(hits))  # Clopper-Pearson, as everywhere
+    nan = float("nan")
+    return {"mean": nan if d["mean"] is None else d["mean"], "ci_low": nan if d["n"] == 0 else d["ci95"][0],
+            "ci_high": nan if d["n"] == 0 else d["ci95"][1], "n": d["n"]}
 
 
 def chunk_metrics(rec: dict, converged_at) -> dict:
@@ -56,10 +48,8 @@ def chunk_metrics(rec: dict, converged_at) -> dict:
     trials' state after the chunk (-1: not converged). -> {metric: {mean, ci_low, ci_high, n}}."""
     curves = metrics.step_curves(rec, "train")
     out = {k: _over_trials(metrics._nanmean(curves[k], -1)) for k in CURVES}
-    conv = np.asarray(converged_at) >= 0
-    out["converged"] = _fraction(int(conv.sum()), conv.size)
-    valid = np.asarray(rec["train_valid"], bool)
-    out["valid"] = _fraction(int(valid.sum()), valid.size)
+    out["converged"] = _fraction(np.asarray(converged_at) >= 0)
+    out["valid"] = _fraction(np.asarray(rec["train_valid"], bool))
     out["safety_resets"] = _over_trials(np.asarray(rec["train_reset"]).any(axis=-1).sum(axis=1).astype(np.float64))
     return out
 
