@@ -404,7 +404,7 @@ def test_variants_are_groups_with_their_own_programs(tmp_path):
 
 
 @pytest.mark.parametrize("variants, message", [
-    ({"x": {"learn": {"nope": 1}}}, "variants.x: config: unknown key learn.'nope'"),
+    ({"x": {"learn": {"nope": 1}}}, "variants.x: unknown key learn.'nope'"),
     ({"x": {"human_model": "arm"}}, "variants.x: human_model = 'arm'"),
     ({"x": {"steps": 3}}, "variants.x.steps"),
     ({"a-b": {}}, "variant name 'a-b'"),

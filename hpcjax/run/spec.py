@@ -199,51 +199,179 @@ def batch(seeds, inits, rows=None) -> Trials:
                   rows=rows[r.ravel()], inits=inits[r.ravel()], hparams={}, files=[""])
 
 
+# ----------------------------------------------------------------------------- ranges
+
+
+@dataclasses.dataclass(frozen=True)
+class Range:
+    """What every entry of a numeric value must be: within [lo, hi] (an open end excludes its
+    bound); `integer` for the int fields. Values are finite in any case."""
+
+    lo: float = -math.inf
+    hi: float = math.inf
+    lo_open: bool = False
+    hi_open: bool = False
+    integer: bool = False
+
+    def ok(self, a) -> bool:
+        a = np.asarray(a, dtype=np.float64)
+        lo = a > self.lo if self.lo_open else a >= self.lo
+        hi = a < self.hi if self.hi_open else a <= self.hi
+        return bool(np.all(np.isfinite(a) & lo & hi & ((a == np.floor(a)) if self.integer else True)))
+
+    def text(self) -> str:
+        kind = "an integer " if self.integer else ""
+        if self.lo == -math.inf and self.hi == math.inf:
+            return kind.strip() or "finite"
+        if self.hi == math.inf:
+            return f"{kind}{'>' if self.lo_open else '>='} {self.lo:g}"
+        if self.lo == -math.inf:
+            return f"{kind}{'<' if self.hi_open else '<='} {self.hi:g}"
+        return f"{kind}in {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}{')' if self.hi_open else ']'}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Choice:
+    """A string field: one of `values` (None: a rule switch, checked by trial.check_rules)."""
+
+    values: tuple | None = None
+
+
+FINITE = Range()
+GE0 = Range(0.0)  # a weight, a bound, a noise level, a tolerance
+GT0 = Range(0.0, lo_open=True)  # a duration, a scale
+UNIT = Range(0.0, 1.0)  # a mixing fraction
+COUNT = Range(1, integer=True)  # a size, a count, a number of steps
+FLAG = Choice((False, True))
+RULE = Choice()
+
+# Every leaf of TrialConfig by dotted key (tests/test_bad_input.py checks the table covers them
+# all): applied to every config a command builds (the protocol's preset, a config file or
+# --config, a sweep's config, variants and grid values) before anything is written or compiled.
+RANGES = {
+    # the simulator (hpcjax.env.rollout.SimConfig)
+    "sim.duration": GT0, "sim.tick": GT0, "sim.substeps": COUNT,
+    "sim.backend": Choice(("analytic", "mjx")), "sim.feature_rate": GT0,
+    "sim.rules.stf_angle": FINITE, "sim.rules.swf_angle": FINITE, "sim.rules.rate": FINITE, "sim.rules.load": GE0,
+    "sim.bounds.success_peak_deg": GT0, "sim.bounds.success_duration": GT0, "sim.bounds.fail_peak_deg": GT0,
+    "sim.bounds.fail_duration": GT0,
+    "sim.ref_step": GT0, "sim.human_gain": FINITE, "sim.human_hips": Choice(("prosthetic", "both")),
+    "sim.fall_height": GE0, "sim.sensor_noise_deg": GE0,
+    # the learners (hpcjax.learn.config.LearnConfig)
+    "learn.lr_critic": GE0, "learn.lr_robot": GE0, "learn.lr_human": GE0,
+    "learn.gamma": Range(0.0, 1.0, lo_open=True, hi_open=True),
+    "learn.R_x": GE0, "learn.R_u": GE0, "learn.R_v": GE0, "learn.mu": GE0, "learn.human_bound": GE0,
+    "learn.lam_ref": GT0, "learn.action_bounds": GE0, "learn.critic_tol": GE0, "learn.actor_tol": GE0,
+    "learn.actuator_noise": GE0, "learn.human_noise": GE0, "learn.max_epochs": COUNT, "learn.n_hidden": COUNT,
+    "learn.critic_bias": FLAG, "learn.cost_form": RULE, "learn.activation": RULE, "learn.gradients": RULE,
+    "learn.actor_rule": RULE, "learn.actor_state": RULE, "learn.critic_action": RULE,
+    "learn.cost_mix": UNIT, "learn.value_scale": GT0, "learn.target_tau": UNIT, "learn.critic_hidden": COUNT,
+    "learn.maddpg_lr_critic": GE0, "learn.maddpg_lr_robot": GE0, "learn.maddpg_lr_human": GE0,
+    "learn.maddpg_buffer": COUNT, "learn.maddpg_batch": COUNT, "learn.maddpg_steps": COUNT,
+    "learn.coma_lr_critic": GE0, "learn.coma_lr_robot": GE0, "learn.coma_lr_human": GE0, "learn.coma_sigma": GT0,
+    "learn.coma_samples": COUNT, "learn.coma_steps": COUNT,
+    # the task (set by the command's task names, never by a config file)
+    "task.time_scale": GT0, "task.slope": Range(-math.pi / 2, math.pi / 2, lo_open=True, hi_open=True),
+    # the trial (hpcjax.train.trial.TrialConfig)
+    "steps": COUNT, "protocol": Choice(("authors", "engine-v1")), "human_model": RULE, "state_form": RULE,
+    "state_scale": GT0, "in_band_rule": RULE, "in_band_scale": GE0, "step_band": GE0, "update_on_failure": FLAG,
+    "score": RULE, "conv_window": COUNT, "conv_min": COUNT, "stop_on_convergence": FLAG, "sensor_noise": FLAG,
+    "explore": FLAG, "learn_enabled": FLAG, "stance_bound": GT0, "step_bound": GT0, "reset_all_after": COUNT,
+    "quick_fail_steps": COUNT, "reinit_after": COUNT, "k_max_factor": GT0,
+}
+# relations between fields: (key, must not exceed key)
+NOT_ABOVE = (("conv_min", "conv_window"), ("sim.tick", "sim.duration"))
+
+
+def _show(v) -> str:
+    a = np.asarray(v)
+    return repr(a.item()) if a.ndim == 0 else json.dumps(a.tolist())
+
+
+def check_value(key: str, v, where: str = "config") -> None:
+    """ValueError naming `key` when `v` is outside the range RANGES declares for it."""
+    rule = RANGES.get(key)
+    if rule is None:
+        raise ValueError(f"{where}: {key} has no declared range (hpcjax.run.spec.RANGES)")
+    if isinstance(rule, Choice):
+        if rule.values is not None and v not in rule.values:
+            raise ValueError(f"{where}: {key} = {v!r}; valid: {', '.join(map(str, rule.values))}")
+        return
+    if not rule.ok(v):
+        each = "every entry " if np.ndim(v) else ""
+        raise ValueError(f"{where}: {key} = {_show(v)} is out of range: {each}must be {rule.text()}")
+
+
+def check_config(cfg, where: str = "config") -> None:
+    """Every leaf of a TrialConfig against RANGES and NOT_ABOVE, and the rule switches
+    (trial.check_rules): ValueError naming the first key out of range."""
+    from hpcjax.run.store import config_dict
+    from hpcjax.train import trial
+
+    flat = flatten(config_dict(cfg))
+    for key, v in flat.items():
+        check_value(key, v, where)
+    for low, high in NOT_ABOVE:
+        if np.any(np.asarray(flat[low]) > np.asarray(flat[high])):
+            raise ValueError(f"{where}: {low} = {_show(flat[low])} must not exceed {high} = {_show(flat[high])}")
+    try:
+        trial.check_rules(cfg)
+    except ValueError as e:
+        raise ValueError(f"{where}: {e}") from None
+
+
 # ----------------------------------------------------------------------------- configs
 
 
-def _apply(obj, overrides: dict, where: str):
+def _value(cur, v, key: str, label: str):
+    """One override `v` of the field whose default is `cur`, type and shape checked."""
+    if isinstance(cur, str):
+        if not isinstance(v, str):
+            raise ValueError(f"{label}: {key} must be a string, got {v!r}")
+        return v
+    if isinstance(cur, bool):
+        if not isinstance(v, bool):
+            raise ValueError(f"{label}: {key} must be true or false, got {v!r}")
+        return v
+    if _not_numeric(v):
+        raise ValueError(f"{label}: {key} must be numeric, got {v!r}")
+    shape = np.shape(cur)
+    arr = np.asarray(v, dtype=np.float64)
+    if arr.shape != shape:
+        raise ValueError(f"{label}: {key} must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{label}: {key} must be finite, got {v!r}")
+    if isinstance(cur, int):
+        if float(v) != math.floor(float(v)):
+            raise ValueError(f"{label}: {key} must be an integer, got {v!r}")
+        return int(v)
+    return arr if shape else float(v)
+
+
+def _apply(obj, overrides: dict, where: str, label: str = "config"):
     fields = {f.name: f for f in dataclasses.fields(obj)}
     changes = {}
     for k, v in overrides.items():
         if k not in fields:
-            raise ValueError(f"config: unknown key {where}{k!r}; valid: {', '.join(sorted(fields))}")
+            raise ValueError(f"{label}: unknown key {where}{k!r}; valid: {', '.join(sorted(fields))}")
         cur = getattr(obj, k)
         if dataclasses.is_dataclass(cur):
             if not isinstance(v, dict):
-                raise ValueError(f"config: {where}{k} must be a table")
-            changes[k] = _apply(cur, v, f"{where}{k}.")
+                raise ValueError(f"{label}: {where}{k} must be a table")
+            changes[k] = _apply(cur, v, f"{where}{k}.", label)
             continue
-        shape = np.shape(cur)
-        try:
-            arr = np.asarray(v, dtype=np.float64)
-        except (TypeError, ValueError):
-            if isinstance(cur, str) and isinstance(v, str):
-                changes[k] = v
-                continue
-            raise ValueError(f"config: {where}{k} must be numeric, got {v!r}") from None
-        if arr.shape != shape:
-            raise ValueError(f"config: {where}{k} must have shape {shape}, got {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"config: {where}{k} must be finite")
-        if isinstance(cur, bool):
-            changes[k] = bool(v)
-        elif isinstance(cur, int) and not isinstance(cur, bool):
-            if float(v) != math.floor(float(v)) or float(v) < 1:
-                raise ValueError(f"config: {where}{k} must be a positive integer")
-            changes[k] = int(v)
-        elif shape:
-            changes[k] = arr
-        else:
-            changes[k] = float(v)
+        changes[k] = _value(cur, v, f"{where}{k}", label)
     return obj.replace(**changes)
 
 
-def config_from_dict(data: dict, base=None):
-    """TrialConfig: `data`'s nested keys over `base` (default TrialConfig(), protocol authors)."""
+def config_from_dict(data: dict, base=None, label: str = "config"):
+    """TrialConfig: `data`'s nested keys over `base` (default TrialConfig(), protocol authors),
+    every value range-checked (RANGES); ValueError messages begin with `label`."""
     from hpcjax.train.trial import TrialConfig
 
-    return _apply(base or TrialConfig(), data, "")
+    cfg = _apply(base or TrialConfig(), data, "", label)
+    check_config(cfg, label)
+    return cfg
 
 
 def _read_table(path: Path, what: str) -> dict:
@@ -255,6 +383,8 @@ def _read_table(path: Path, what: str) -> dict:
         data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: malformed {what} ({e})") from None
+    except OSError as e:
+        raise ValueError(f"cannot read {path}: {e.strerror}") from None
     if not isinstance(data, dict):
         raise ValueError(f"{path}: the {what} must be a table of keys")
     return data
@@ -271,26 +401,25 @@ def protocol_config(name, config=None, base_dir: Path = Path("."), where: str = 
     """TrialConfig of learning protocol `name` with `config` (a file path, relative to
     base_dir, or a table of overrides) over it; the rule switches checked."""
     from hpcjax.train import protocol as protocols
-    from hpcjax.train import trial
 
     if not isinstance(name, str) or name not in protocols.PROTOCOLS:
         raise ValueError(f"protocol must be one of {', '.join(protocols.PROTOCOLS)}, got {name!r}")
     base = protocols.config(name)
+    label = where
     if config is None:
         data = {}
     elif isinstance(config, (str, Path)):
         path = Path(config).expanduser()
-        data = _read_table(path if path.is_absolute() else base_dir / path, "config file")
+        path = path if path.is_absolute() else base_dir / path
+        data, label = _read_table(path, "config file"), f"{where} {path}"
     elif isinstance(config, dict):
         data = config
     else:
         raise ValueError(f"{where} must be a path or a table of overrides, got {config!r}")
     for k in ("task", "steps"):
         if k in data:
-            raise ValueError(f"{where} key {k!r} is set by the command's own {'tasks' if k == 'task' else 'steps'} setting")
-    cfg = config_from_dict(data, base)
-    trial.check_rules(cfg)
-    return cfg
+            raise ValueError(f"{label}: key {k!r} is set by the command's own {'tasks' if k == 'task' else 'steps'} setting")
+    return config_from_dict(data, base, label)
 
 
 # ----------------------------------------------------------------------------- grid keys
@@ -376,8 +505,9 @@ def _grid_values(key: str, default, values) -> np.ndarray:
             raise ValueError(f"grid: {key!r} values must each have shape {shape}, got {a.shape} ({v!r})")
         if not np.all(np.isfinite(a)):
             raise ValueError(f"grid: {key!r} values must be finite, got {v!r}")
-        if is_int and np.any((a != np.floor(a)) | (a < 0)):
-            raise ValueError(f"grid: {key!r} takes non-negative integers, got {v!r}")
+        if is_int and np.any(a != np.floor(a)):
+            raise ValueError(f"grid: {key!r} takes integers, got {v!r}")
+        check_value(key, a, "grid")
         out.append(a.astype(np.int64) if is_int else a)
     arr = np.stack(out)
     if len({a.tobytes() for a in arr}) < len(arr):
@@ -405,6 +535,16 @@ def _count(v, what: str, minimum: int = 1) -> int:
     if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
         raise ValueError(f"{what} must be an integer >= {minimum}, got {v!r}")
     return v
+
+
+def _chunk(chunk, steps: int, what: str, steps_what: str) -> int:
+    """A chunk length the user gave: it must divide the steps (every chunk has one length)."""
+    chunk = _count(chunk, what)
+    if steps % chunk:
+        fits = [d for d in range(1, steps + 1) if steps % d == 0 and d <= max(chunk, 1)]
+        raise ValueError(f"{what} {chunk} must divide {steps_what} {steps} (every chunk has the same length); "
+                         f"e.g. {what} {fits[-1]}")
+    return chunk
 
 
 def default_chunk(steps: int, want: int = DEFAULT_CHUNK) -> int:
@@ -516,26 +656,36 @@ def _impedance_sets(v, base_dir: Path) -> list[ImpedanceSet]:
 
 
 def for_train(*, algo: str, task: str, impedances, rows=None, seeds: int = 4, seed0: int = 0, steps: int = 300,
-              chunk: int = DEFAULT_CHUNK, checkpoint_every: int = 1, eval_steps: int = DEFAULT_EVAL_STEPS,
+              chunk: int | None = None, checkpoint_every: int = 1, eval_steps: int = DEFAULT_EVAL_STEPS,
               protocol: str = "authors", config=None) -> Spec:
-    """`hpcjax train`: one algorithm on one task, seeds x the rows of one impedance file."""
+    """`hpcjax train`: one algorithm on one task, seeds x the rows of one impedance file.
+    chunk None: the largest divisor of steps up to DEFAULT_CHUNK; a chunk given must divide steps."""
+    from hpcjax import io
     from hpcjax.learn import registry
     from hpcjax.sim import tasks
 
     registry.get(algo)
     tasks.get(task)
-    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
-        raise ValueError("--seeds must be >= 1")
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-        raise ValueError("--steps must be >= 1")
-    chunk = _count(chunk, "--chunk")
+    seeds = _count(seeds, "--seeds")
+    seed0 = _count(seed0, "--seed0", minimum=0)
+    if seed0 + seeds > 2**32:
+        raise ValueError(f"--seed0 {seed0} --seeds {seeds}: seeds must lie in 0 .. 2**32 - 1")
+    steps = _count(steps, "--steps")
+    chunk = default_chunk(steps) if chunk is None else _chunk(chunk, steps, "--chunk", "--steps")
     checkpoint_every = _count(checkpoint_every, "--checkpoint-every")
     eval_steps = _count(eval_steps, "--eval-steps", minimum=0)
-    imp = impedance_set(Path(impedances), rows, name=str(impedances))
+    table = io.read_impedance_csv(Path(impedances))
+    try:
+        picked = _rows(rows, len(table))
+    except ValueError as e:
+        raise ValueError(f"--rows: {e} ({impedances})") from None
+    imp = ImpedanceSet(file=Path(impedances), rows=picked, table=table[picked], name=str(impedances))
+    if protocol not in ("authors", "engine-v1"):
+        raise ValueError(f"--protocol {protocol!r}; valid: authors, engine-v1")
     cfg = protocol_config(protocol, config, Path("."), "--config").replace(steps=steps)
     return Spec(name=f"{algo}-{task}", layout="run", groups=[Group(f"{algo}-{task}", algo, task)],
                 seeds=list(range(seed0, seed0 + seeds)), impedances=[imp], steps=steps,
-                chunk=default_chunk(steps, chunk), checkpoint_every=checkpoint_every, eval_steps=eval_steps, cfg=cfg)
+                chunk=chunk, checkpoint_every=checkpoint_every, eval_steps=eval_steps, cfg=cfg)
 
 
 def for_sweep(data, base_dir: Path = Path("."), name: str = "sweep") -> Spec:
@@ -567,7 +717,7 @@ def for_sweep(data, base_dir: Path = Path("."), name: str = "sweep") -> Spec:
     try:
         cfg = protocol_config(data.get("protocol", "authors"), data.get("config"), base_dir, "sweep: config")
     except ValueError as e:
-        raise ValueError(str(e) if str(e).startswith(("sweep", "config", "/")) else f"sweep: {e}") from None
+        raise ValueError(str(e) if str(e).startswith(("sweep", "/")) else f"sweep: {e}") from None
     cfg = cfg.replace(steps=steps)
     variants = _variants(data.get("variants"), cfg)
     grid_in = data.get("grid", {})
@@ -577,6 +727,13 @@ def for_sweep(data, base_dir: Path = Path("."), name: str = "sweep") -> Spec:
     for vcfg in variants.values():
         for k in grid:
             check_key(vcfg, k, algos)
+    if grid:  # each point within its config's relations (conv_min <= conv_window, ...)
+        keys = list(grid)
+        for vals in itertools.product(*(list(grid[k]) for k in keys)):
+            hp = dict(zip(keys, vals))
+            for vname, c in [(None, cfg), *variants.items()]:
+                check_config(apply_hparams(c, hp), f"sweep: grid point {{{', '.join(f'{k} = {_show(v)}' for k, v in hp.items())}}}"
+                             + (f" of variant {vname}" if vname else ""))
     nm = data.get("name", name)
     if not isinstance(nm, str) or not nm:
         raise ValueError("sweep: 'name' must be a non-empty string")
@@ -593,7 +750,6 @@ def _variants(v, cfg) -> dict:
     """[variants] NAME = {dotted key = value, ...}: each a config over the base (static switches
     too: every variant compiles its own programs). Names must be distinct group-id prefixes."""
     from hpcjax.train import protocol as protocols
-    from hpcjax.train import trial
 
     if v is None:
         return {}
@@ -609,12 +765,7 @@ def _variants(v, cfg) -> dict:
         for k in ("task", "steps"):
             if k in flat:
                 raise ValueError(f"sweep: variants.{name}.{k}: set by the sweep's own {'tasks' if k == 'task' else 'steps'} key")
-        try:
-            vcfg = config_from_dict(protocols.nested(flat), cfg)
-            trial.check_rules(vcfg)
-        except ValueError as e:
-            raise ValueError(f"sweep: variants.{name}: {e}") from None
-        out[name] = vcfg
+        out[name] = config_from_dict(protocols.nested(flat), cfg, f"sweep: variants.{name}")
     return out
 
 
@@ -712,7 +863,8 @@ def for_protocol(path) -> Spec:
     from hpcjax.run.store import config_dict
 
     seeds = list(range(tr.get("seed0", 0), tr.get("seed0", 0) + tr["seeds"]))
-    chunk = default_chunk(tr["steps"], tr.get("chunk", DEFAULT_CHUNK))
+    chunk = (_chunk(tr["chunk"], tr["steps"], f"{path}: [trials].chunk", "[trials].steps") if "chunk" in tr
+             else default_chunk(tr["steps"]))
     cfg = cfg.replace(steps=tr["steps"])
     benchmark = {"task": bench["task"], "algorithms": algos, "reference": reference}
     reliability = None if rel is None else {"algorithm": rel["algorithm"], "tasks": rel["tasks"]}
