@@ -16,8 +16,11 @@ def atomic_write_bytes(path, data: bytes) -> None:
     """Write to a temporary file beside `path`, fsync, then rename over it: a reader never
     sees a half-written file and a crash never destroys the previous version."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as e:  # name the file we meant to write, not a temporary one
+        raise OSError(e.errno, e.strerror, str(path)) from e
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
@@ -27,10 +30,38 @@ def atomic_write_bytes(path, data: bytes) -> None:
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; results should read like any file
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(e, OSError) and not isinstance(e, FileExistsError):
+            raise OSError(e.errno, e.strerror, str(path)) from e
         raise
+
+
+def check_writable(path, what: str, folder: bool = False) -> Path:
+    """Refuse, before anything is computed, an output that cannot be written: ValueError naming
+    the option and the path. A file's folder must exist and be writable; a folder (folder=True)
+    may not exist yet, but its nearest existing ancestor must be a writable folder."""
+    path = Path(path).expanduser()
+    if folder:
+        if path.exists() and not path.is_dir():
+            raise ValueError(f"{what} {path}: is a file, not a folder")
+        probe = path
+        while not probe.exists():
+            probe = probe.parent
+        if not probe.is_dir():
+            raise ValueError(f"{what} {path}: {probe} is a file, not a folder")
+    else:
+        if path.is_dir():
+            raise ValueError(f"{what} {path}: is a folder, not a file")
+        probe = path.parent
+        if not probe.is_dir():
+            raise ValueError(f"{what} {path}: folder {probe} does not exist")
+        if path.exists() and not os.access(path, os.W_OK):
+            raise ValueError(f"cannot write {path} ({what}): permission denied (read-only or immutable)")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"cannot write {path} ({what}): {probe} is not writable (read-only or immutable)")
+    return path
 
 
 def atomic_write_text(path, text: str) -> None:
@@ -77,28 +108,57 @@ def read_summary(folder, what: str = "run"):
         raise ValueError(f"{folder}: no summary.json (is the {what} finished?)")
     try:
         return json.loads(path.read_text())
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: malformed ({e})") from None
+    except OSError as e:
+        raise ValueError(f"cannot read {path}: {e.strerror}") from None
 
 
 def read_impedance_csv(path) -> np.ndarray:
     """(N, 12) impedances from a CSV with a header naming the 12 columns (an extra index
-    column such as `row` is ignored)."""
+    column such as `row` is ignored). Every row has one cell per header column; blank lines
+    are skipped. ValueError naming the file, the line and the column otherwise."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"impedance file not found: {path}")
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
-        raise ValueError(f"{path}: no impedance rows")
-    missing = [c for c in fsic.COLUMNS if c not in rows[0]]
+    try:
+        with open(path, newline="") as f:
+            lines = list(csv.reader(f))
+    except OSError as e:
+        raise ValueError(f"cannot read {path}: {e.strerror}") from None
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not a text CSV ({e})") from None
+    except csv.Error as e:
+        raise ValueError(f"{path}: malformed CSV ({e})") from None
+    numbered = [(i, r) for i, r in enumerate(lines, 1) if any(c.strip() for c in r)]
+    if not numbered:
+        raise ValueError(f"{path}: empty file (expected a header naming {', '.join(fsic.COLUMNS)})")
+    (_, header), body = numbered[0], numbered[1:]
+    header = [c.strip() for c in header]
+    missing = [c for c in fsic.COLUMNS if c not in header]
     if missing:
         raise ValueError(f"{path}: missing columns {', '.join(missing)}")
+    if not body:
+        raise ValueError(f"{path}: no impedance rows")
+    idx = [header.index(c) for c in fsic.COLUMNS]
+    out = []
+    for line, r in body:
+        if len(r) != len(header):
+            raise ValueError(f"{path}: line {line} has {len(r)} cells, the header has {len(header)}")
+        try:
+            out.append([float(r[i]) for i in idx])
+        except ValueError:
+            bad = next(c for c, i in zip(fsic.COLUMNS, idx) if not _is_float(r[i]))
+            raise ValueError(f"{path}: line {line}, column {bad}: non-numeric impedance value {r[header.index(bad)]!r}") from None
+    return fsic.validate_impedance(np.array(out), name=str(path))
+
+
+def _is_float(x: str) -> bool:
     try:
-        a = np.array([[float(r[c]) for c in fsic.COLUMNS] for r in rows])
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{path}: non-numeric impedance value ({e})") from None
-    return fsic.validate_impedance(a, name=str(path))
+        float(x)
+    except ValueError:
+        return False
+    return True
 
 
 def parse_rows(spec: str | None, n: int) -> list[int]:
@@ -134,8 +194,8 @@ def parse_impedance(spec: str, row: int | None = None) -> np.ndarray:
     try:
         vals = [float(x) for x in spec.split(",")]
     except ValueError:
-        raise ValueError(f"impedance {spec!r}: expected 'target', a CSV file or 12 comma-separated numbers") from None
-    return fsic.validate_impedance(vals)
+        raise ValueError(f"--impedance {spec!r}: expected 'target', a CSV file or 12 comma-separated numbers") from None
+    return fsic.validate_impedance(vals, name="--impedance")
 
 
 def save_figure(fig, path, dpi: int = 120) -> None:
