@@ -85,31 +85,44 @@ def write_json(path, obj) -> None:
 # ----------------------------------------------------------------------------- the resume guard
 
 
+def _own_leftovers(folder: Path) -> bool:
+    """Only what a run killed while writing its settings file leaves (an atomic write's
+    hidden temporary file)."""
+    return all(p.name.startswith(".") and p.name.endswith(".tmp") for p in folder.iterdir())
+
+
 def guard(meta_path: Path, want: dict, *, resume: bool, finished: bool = False, what: str = "run",
           differ: str = "different settings", allow_foreign: bool = True) -> bool:
     """The one resume check of every folder, before anything is written. Returns True when the
     folder holds this run to continue (or finished), False when it is new. Refused: a finished
     run without --resume, an existing run without --resume, settings that differ from the
-    recorded ones (named by dotted key; provenance is recorded, not compared), and, unless
-    allow_foreign, a non-empty folder that is no run."""
+    recorded ones (finished runs too; named by dotted key; provenance is recorded, not
+    compared), a settings file that is no hpcjax run's, and, unless allow_foreign, a non-empty
+    folder that is no run (with or without --resume)."""
     out = meta_path.parent
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: is a file, not a folder")
     have = None
     if meta_path.exists():
         try:
             have = json.loads(meta_path.read_text())
-        except json.JSONDecodeError as e:
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise ValueError(f"{meta_path}: malformed ({e}); move it away or choose another --out") from None
+        except OSError as e:
+            raise ValueError(f"cannot read {meta_path}: {e.strerror}") from None
+        if not isinstance(have, dict) or not set(have) & set(want):
+            raise ValueError(f"{meta_path} is not the settings file of an hpcjax {what}; choose another --out")
     if finished and not resume:
         raise ValueError(f"{out} holds a finished {what} (summary.json); choose another --out")
     if have is None:
         if finished:
             return True
-        if not allow_foreign and out.is_dir() and any(out.iterdir()) and not resume:
-            raise ValueError(f"{out} exists and is not empty; choose another --out")
+        if not allow_foreign and out.is_dir() and not _own_leftovers(out):
+            raise ValueError(f"{out} exists, is not empty and holds no {what} ({meta_path.name}); choose another --out")
         return False
     if not resume:
         raise ValueError(f"{out} holds a {what} ({meta_path.name}): pass --resume to continue it, or choose another --out")
-    if isinstance(have, dict) and "spec" in have and "spec" in want:
+    if "spec" in have and "spec" in want:
         have, want = have["spec"], want["spec"]
     have = {k: v for k, v in (have if isinstance(have, dict) else {}).items() if k != "provenance"}
     diff = io.differing_keys(io.flatten(have), io.flatten(json.loads(json.dumps(want))))
@@ -145,14 +158,17 @@ class RunStore:
             raise ValueError("train and reproduce run in one process; use `hpcjax sweep` over several")
         if self.spec.layout == "studies":  # a reproduction always continues what it finds
             guard(self.out / "protocol.json", self.spec.to_dict(), resume=True,
-                  differ="a different protocol", what="reproduction")
+                  differ="a different protocol", what="reproduction", allow_foreign=False)
             resume = True
         todo = []
         for g in self.spec.groups:
             done = self.finished(g)
-            guard(self.folder(g) / "config.json", self.spec.group_meta(g), resume=resume, finished=done)
+            guard(self.folder(g) / "config.json", self.spec.group_meta(g), resume=resume, finished=done,
+                  allow_foreign=False)
             if not done:
                 todo.append(g)
+        if todo:
+            io.check_writable(self.out, "--out", folder=True)
         return todo
 
     def begin(self, todo) -> None:
@@ -204,6 +220,7 @@ class SweepStore:
                     allow_foreign=False)
         if finished:
             return None
+        io.check_writable(self.out, "--out", folder=True)
         self.resumed = old
         if old:
             saved = json.loads(self.meta_path.read_text()).get("layout")
