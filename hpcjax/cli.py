@@ -4,7 +4,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import re
 import sys
+import traceback
+from pathlib import Path
 
 HUMAN_ACTION_LIMIT = 0.25  # m: beyond this the hip-amplitude mapping leaves its tested range
 
@@ -13,15 +17,36 @@ class UsageError(ValueError):
     pass
 
 
+def _number(text: str, what: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise UsageError(f"{what} {text!r}: expected a number") from None
+    if not math.isfinite(v):
+        raise UsageError(f"{what} {text}: must be finite")
+    return v
+
+
 def _simulate(args) -> int:
     from hpcjax import io
+    from hpcjax.run import spec as specs
     from hpcjax.sim import tasks
 
+    # everything is checked before anything is compiled or written
+    if args.row is not None and (args.impedance == "target" or not (args.impedance.endswith(".csv")
+                                                                     or Path(args.impedance).is_file())):
+        raise UsageError(f"--row {args.row}: applies only to an impedance CSV file, not --impedance {args.impedance}")
     imp = io.parse_impedance(args.impedance, args.row)
     task = tasks.get(args.task)
-    v = float(args.human_action)
-    if not math.isfinite(v) or abs(v) > HUMAN_ACTION_LIMIT:
-        raise UsageError(f"--human-action {args.human_action}: must be finite and within ±{HUMAN_ACTION_LIMIT} m")
+    v = _number(args.human_action, "--human-action")
+    if abs(v) > HUMAN_ACTION_LIMIT:
+        raise UsageError(f"--human-action {args.human_action}: must be within ±{HUMAN_ACTION_LIMIT} m")
+    substeps = specs.RANGES["sim.substeps"]
+    if not substeps.ok(args.substeps):
+        raise UsageError(f"--substeps {args.substeps}: must be {substeps.text()} (physics steps per 1 ms tick)")
+    for path, what in ((args.trace_csv, "--trace-csv"), (args.plot, "--plot")):
+        if path:
+            io.check_writable(path, what)
 
     import jax
     import numpy as np
@@ -40,12 +65,8 @@ def _simulate(args) -> int:
     d["task"] = args.task
     d["human_action_m"] = v
     d["impedance"] = dict(zip(fsic.COLUMNS, map(float, imp)))
-    if args.trace_csv:
-        gait_report.write_trace_csv(args.trace_csv, trace)
-    if args.plot:
-        gait_report.plot_knees(args.plot, trace, g, title=f"task={args.task}")
-    if args.json:
-        print(json.dumps(d, indent=2))
+    if args.json:  # the answer first: a file that fails to write afterwards does not lose it
+        print(json.dumps(d, indent=2), flush=True)
     else:
         print(f"valid: {d['valid']}   task: {args.task}   human action: {v:+.3f} m")
         print(f"{'phase':6s} {'prosthetic peak':>16s} {'intact peak':>12s} {'dur P':>7s} {'dur I':>7s} {'status':>6s}")
@@ -56,7 +77,12 @@ def _simulate(args) -> int:
                   f"{fmt(p['duration_frac'], '7.3f')} {fmt(i['duration_frac'], '7.3f')} {d['status'][ph]:+6d}")
         print(f"heel strikes  prosthetic {d['heel_strikes_s']['prosthetic']}  intact {d['heel_strikes_s']['intact']}")
         print(f"stance time   prosthetic {d['stance_time_s']['prosthetic']}  intact {d['stance_time_s']['intact']}")
-        print(f"step length   prosthetic {d['step_length_m']['prosthetic']}  intact {d['step_length_m']['intact']}")
+        print(f"step length   prosthetic {d['step_length_m']['prosthetic']}  intact {d['step_length_m']['intact']}",
+              flush=True)
+    if args.trace_csv:
+        gait_report.write_trace_csv(args.trace_csv, trace)
+    if args.plot:
+        gait_report.plot_knees(args.plot, trace, g, title=f"task={args.task}")
     return 0
 
 
@@ -73,8 +99,15 @@ class _Version(argparse.Action):
         parser.exit()
 
 
+class _Parser(argparse.ArgumentParser):
+    """A flag error is one line, `hpcjax CMD: error: ...` (exit code 2), no usage block."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hpcjax", description=__doc__)
+    p = _Parser(prog="hpcjax", description=__doc__)
     p.add_argument("--version", action=_Version, help="print the versions of hpcjax and the packages it runs on, and exit")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -97,16 +130,72 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+# options whose value may begin with "-" (a negative first impedance number, a negative human
+# action in exponent form): argparse would read "--impedance -2.2,0.11,..." as two options
+_SIGNED = ("--impedance", "--human-action")
+_NUMBERS = re.compile(r"^-[0-9.][0-9eE.,+\-\s]*$")
+# what to do after Ctrl-C, per command
+_AFTER_INTERRUPT = {"train": "resume with --resume", "sweep": "resume with --resume",
+                    "reproduce": "run the same command again to resume"}
+
+
+def _join_signed(argv: list) -> list:
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] in _SIGNED and i + 1 < len(argv) and _NUMBERS.match(argv[i + 1]):
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    """Warnings as one line each (no source line): `hpcjax: warning: ...`."""
+    print(f"hpcjax: warning: {message}", file=file or sys.stderr, flush=True)
+
+
 def main(argv=None) -> int:
+    """The command line. Every input or environment problem ends in one line on stderr and exit
+    code 2 (an OSError: "cannot write PATH: reason"), Ctrl-C in exit code 130; HPCJAX_DEBUG=1
+    also prints the traceback. Anything else is a bug and raises."""
+    import warnings
+
     from hpcjax import provenance
 
+    argv = _join_signed(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, --version, a flag error (one line, printed)
+        return e.code if isinstance(e.code, int) else 2
+    debug = os.environ.get("HPCJAX_DEBUG", "") not in ("", "0")
+    name = f"hpcjax {args.command}"
+    shown = warnings.showwarning
+    if not debug:
+        warnings.showwarning = _one_line_warning
     try:
         return args.run(args)
-    except (ValueError, FileNotFoundError, provenance.MJXVersionError) as e:
-        print(f"hpcjax {args.command}: error: {e}", file=sys.stderr)
+    except KeyboardInterrupt:
+        if debug:
+            traceback.print_exc()
+        after = _AFTER_INTERRUPT.get(args.command)
+        print(f"{name}: interrupted" + (f"; {after}" if after else ""), file=sys.stderr, flush=True)
+        return 130
+    except (ValueError, provenance.MJXVersionError) as e:
+        if debug:
+            traceback.print_exc()
+        print(f"{name}: error: {e}", file=sys.stderr, flush=True)
         return 2
+    except OSError as e:
+        if debug:
+            traceback.print_exc()
+        where = e.filename if e.filename is not None else "output"
+        print(f"{name}: error: cannot write {where}: {e.strerror or e}", file=sys.stderr, flush=True)
+        return 2
+    finally:
+        warnings.showwarning = shown
 
 
 if __name__ == "__main__":

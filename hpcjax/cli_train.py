@@ -83,7 +83,9 @@ def add_commands(sub) -> None:
     t.add_argument("--protocol", default="authors", choices=["authors", "engine-v1"],
                    help="learning protocol: the rule switches (hpcjax/train/protocol.py) the config starts from")
     t.add_argument("--config", default=None, help="JSON/TOML overrides of the training config (over the protocol)")
-    t.add_argument("--chunk", type=int, default=25, help="learning steps per jitted chunk")
+    t.add_argument("--chunk", type=int, default=None,
+                   help=f"learning steps per jitted chunk; must divide --steps (default: the largest divisor of "
+                        f"--steps up to {specs.DEFAULT_CHUNK})")
     t.add_argument("--checkpoint-every", type=int, default=1, help="chunks between checkpoints")
     t.add_argument("--eval-steps", type=int, default=specs.DEFAULT_EVAL_STEPS)
     t.add_argument("--quiet", action="store_true")
