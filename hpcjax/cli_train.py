@@ -28,10 +28,16 @@ def _fmt(d):
     return f"{m:.{digits}f} ± {s:.{digits}f}"
 
 
+def _diverged(part) -> str:
+    """Trials whose cost or weights became non-finite ("—": records made before it was counted)."""
+    n = part.get("diverged")
+    return "—" if n is None else f"{n} of {part['trials']}"
+
+
 def report_table(runs: dict, prefix: str = "train") -> str:
     from hpcjax.report import metrics
 
-    head = "| run | algo | task | trials (seeds) | " + " | ".join(metrics.CRITERIA) + " | safety resets |"
+    head = "| run | algo | task | trials (seeds) | " + " | ".join(metrics.CRITERIA) + " | safety resets | diverged |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for label, (summ, _) in runs.items():
         for algo, s in summ.items():
@@ -40,14 +46,16 @@ def report_table(runs: dict, prefix: str = "train") -> str:
                 continue
             cells = [_fmt(part[c]) for c in metrics.CRITERIA]
             lines.append(f"| {label} | {algo} | {s.get('task', '')} | {part['trials']} ({part['seeds']}) | " + " | ".join(cells)
-                         + f" | {_fmt(part['safety_resets'])} |")
+                         + f" | {_fmt(part['safety_resets'])} | {_diverged(part)} |")
     return "\n".join(lines)
 
 
 def _report(args) -> int:
+    from hpcjax import io
     from hpcjax.report import curves
     from hpcjax.run import results
 
+    io.check_writable(args.out or args.runs[0], "--out" if args.out else "the run folder", folder=True)
     runs = {}
     for d in args.runs:  # a sweep folder gives one run per group and hyper-parameter point
         runs.update(results.report_runs(d))

@@ -11,7 +11,10 @@ convergence, or the end of training):
   (NaN for trials that never converged);
 - success: training: 1 if the trial converged; evaluation pass: 1 if every phase was in the
   band in >= 7 of its last 10 steps (the learned policy holds the gait); success_rate is the mean;
-- safety_resets: learning steps with any safety reset.
+- safety_resets: learning steps with any safety reset;
+- diverged: 1 if the learner's cost or weights became non-finite on any step (the trial's
+  networks were then re-initialised); the summary counts such trials (None: records made
+  before this was recorded).
 Aggregates: mean, std (ddof 1), n and a 95 % t confidence interval of the mean.
 """
 from __future__ import annotations
@@ -70,6 +73,8 @@ def per_trial(rec: dict, prefix: str = "train", window: int = 10) -> dict:
         held = np.sum(band[:, -window:], axis=1) >= CONV_MIN
         out["success"] = np.all(held, axis=-1).astype(np.float64)
     out["safety_resets"] = rec[f"{prefix}_reset"].any(axis=-1).sum(axis=1).astype(np.float64)
+    if f"{prefix}_diverged" in rec:
+        out["diverged"] = rec[f"{prefix}_diverged"].any(axis=1).astype(np.float64)
     return out
 
 
@@ -90,8 +95,9 @@ def describe(values) -> dict:
 
 def summary(rec: dict, prefix: str = "train", window: int = 10) -> dict:
     t = per_trial(rec, prefix, window)
-    out = {k: describe(v) for k, v in t.items() if k != "success"}
+    out = {k: describe(v) for k, v in t.items() if k not in ("success", "diverged")}
     out["success_rate"] = describe(t["success"])
+    out["diverged"] = int(t["diverged"].sum()) if "diverged" in t else None
     out["trials"] = int(len(t["success"]))
     out["seeds"] = int(len(np.unique(rec["seeds"])))
     out["initial_impedances"] = int(len(np.unique(rec["rows"])))

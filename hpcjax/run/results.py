@@ -14,7 +14,7 @@ import numpy as np
 from hpcjax import io, provenance
 from hpcjax.run import store
 
-METRICS = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "success", "safety_resets")
+METRICS = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "success", "safety_resets", "diverged")
 
 
 def run_summary(group, rec: dict, timing: dict, eval_steps: int) -> dict:
@@ -111,21 +111,58 @@ def read_results(path) -> list[dict]:
     return rows
 
 
+def _check_part(path, where: str, part) -> None:
+    """One split of a summary (train or eval) as `hpcjax report` reads it."""
+    from hpcjax.report import metrics
+
+    if not isinstance(part, dict):
+        raise ValueError(f"{path}: {where} is not a table of metrics")
+    for k in (*metrics.CRITERIA, "safety_resets"):
+        if not isinstance(part.get(k), dict) or not {"mean", "std"} <= set(part[k]):
+            raise ValueError(f"{path}: {where} lacks the metric {k!r} (a table with mean and std)")
+    for k in ("trials", "seeds"):
+        if isinstance(part.get(k), bool) or not isinstance(part.get(k), int):
+            raise ValueError(f"{path}: {where} lacks {k!r} (an integer)")
+
+
+def _check_run_summary(path, summ) -> dict:
+    if not isinstance(summ, dict) or not summ:
+        raise ValueError(f"{path}: not a run summary (a table of algorithm -> metrics), got a {type(summ).__name__}")
+    for algo, s in summ.items():
+        if not isinstance(s, dict) or "train" not in s:
+            raise ValueError(f"{path}: {algo} has no 'train' metrics")
+        for split in ("train", "eval"):
+            if split in s:
+                _check_part(path, f"{algo}.{split}", s[split])
+    return summ
+
+
 def report_runs(d) -> dict:
     """A finished run or sweep folder as `hpcjax report` reads it: {label: (summary in the run
-    format, records)}; a sweep gives one entry per group and hyper-parameter point."""
+    format, records)}; a sweep gives one entry per group and hyper-parameter point. A summary
+    that is not what a run or sweep writes is refused by path and key."""
     d = Path(d)
+    path = d / "summary.json"
+    if not d.is_dir():
+        raise ValueError(f"{d}: no such run folder")
     if not (d / "sweep.json").is_file():
-        return {d.name: (io.read_summary(d), store.load_records(d / "records.npz"))}
+        return {d.name: (_check_run_summary(path, io.read_summary(d)), store.load_records(d / "records.npz"))}
     summ = io.read_summary(d, "sweep")
-    if not isinstance(summ.get("groups"), dict):
-        raise ValueError(f"{d / 'summary.json'}: not a sweep summary (no 'groups')")
+    if not isinstance(summ, dict) or not isinstance(summ.get("groups"), dict):
+        raise ValueError(f"{path}: not a sweep summary (no 'groups')")
     runs = {}
     for gid, g in summ["groups"].items():
+        if not isinstance(g, dict) or not isinstance(g.get("points"), list) or not {"algo", "task"} <= set(g):
+            raise ValueError(f"{path}: groups.{gid} lacks algo, task or points")
         rec = store.load_records(d / "records" / f"{gid}.npz")
         for i, p in enumerate(g["points"]):
+            if not isinstance(p, dict) or "train" not in p:
+                raise ValueError(f"{path}: groups.{gid}.points[{i}] has no 'train' metrics")
+            for split in ("train", "eval"):
+                if split in p:
+                    _check_part(path, f"groups.{gid}.points[{i}].{split}", p[split])
             mask = rec["point"] == i
-            label = f"{d.name}:{gid}" + (f" {p['label']}" if p["label"] else "")
+            label = f"{d.name}:{gid}" + (f" {p['label']}" if p.get("label") else "")
             part = {k: p[k] for k in ("train", "eval") if k in p}
             runs[label] = ({g["algo"]: {**part, "task": g["task"]}}, {k: v[mask] for k, v in rec.items()})
     return runs

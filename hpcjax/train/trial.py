@@ -126,6 +126,9 @@ class Record:
     reset_all: jnp.ndarray
     reinit: jnp.ndarray
     active: jnp.ndarray  # False once the trial has converged and stopped learning
+    # the learner's cost of a valid gait or its weights became non-finite on this step (the
+    # safety rules then re-initialise the networks); reported per trial as `diverged`
+    diverged: jnp.ndarray
 
 
 def band_status(cfg: TrialConfig, status, lam_intact):
@@ -280,9 +283,11 @@ def _act(cfg: TrialConfig, algo: Algorithm, learner, o: Outcome, key):
     return u, v, u_imp
 
 
-def _record(s: TrialState, o: Outcome, learned, sf: Safety, u_imp, active) -> Record:
+def _record(s: TrialState, o: Outcome, learned, sf: Safety, u_imp, active, bad_net) -> Record:
     """Record: what this step saw and did (the costs are NaN before the first transition)."""
     g = o.gait
+    bad_cost = s.have_prev & g.valid & ~jnp.all(jnp.isfinite(o.U))
+    diverged = active & (bad_cost if bad_net is None else bad_cost | bad_net)
     return Record(
         impedance=s.impedance,
         peak_err_deg=g.peak_err_deg,
@@ -304,6 +309,7 @@ def _record(s: TrialState, o: Outcome, learned, sf: Safety, u_imp, active) -> Re
         reset_all=sf.reset_all & active,
         reinit=sf.reinit & active,
         active=active,
+        diverged=diverged,
     )
 
 
@@ -348,7 +354,7 @@ def make_step(cfg: TrialConfig, algo: Algorithm, walker: model.Walker):
         u, v, u_imp = _act(cfg, algo, learner, o, k_explore)
         impedance = next_impedance(cfg, s.impedance, s.init_impedance, u_imp, sf.reset)
         conv = convergence(cfg, s.step, s.band_hist, s.converged_at, s.done, o.in_band, active)
-        rec = _record(s, o, learned, sf, u_imp, active)
+        rec = _record(s, o, learned, sf, u_imp, active, bad_net)
         return _next_state(s, key, learner, o, u, v, impedance, sf, conv, active), rec
 
     return step
