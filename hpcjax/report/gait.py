@@ -12,15 +12,19 @@ from hpcjax.io import atomic_write_text, save_figure
 PHASE_COLOURS = ("#d8e8f5", "#e3f1dc", "#fbe7d0", "#efdff2")
 
 
-def _f(x):
+def _feature(x):
     x = float(x)
     return x if np.isfinite(x) else None
 
 
 def gait_dict(g) -> dict:
-    """The JSON contract of `hpcjax simulate --json` (numpy inputs, one evaluation)."""
+    """The JSON contract of `hpcjax simulate --json` (numpy inputs, one evaluation). An invalid
+    gait (a fall, missing heel strikes, a non-finite state) has no features: every feature is
+    null; valid, fell, finite, the status (-1) and the phase cost (1) remain."""
     legs = {"prosthetic": g.prosthetic, "intact": g.intact}
-    out = {"valid": bool(g.valid)}
+    valid = bool(g.valid)
+    _f = _feature if valid else (lambda x: None)
+    out = {"valid": valid}
     for name, k in legs.items():
         out[name] = {
             ph: {
@@ -37,7 +41,7 @@ def gait_dict(g) -> dict:
     out["step_length_m"] = {n: _f(k.step) for n, k in legs.items()}
     out["cycle_s"] = {n: _f(k.cycle) for n, k in legs.items()}
     out["status"] = {ph: int(g.status[i]) for i, ph in enumerate(PHASES)}
-    out["cost"] = {ph: _f(g.cost[i]) for i, ph in enumerate(PHASES)}
+    out["cost"] = {ph: _feature(g.cost[i]) for i, ph in enumerate(PHASES)}
     out["peak_error_deg"] = {ph: _f(g.peak_err_deg[i]) for i, ph in enumerate(PHASES)}
     out["duration_error"] = {ph: _f(g.duration_err[i]) for i, ph in enumerate(PHASES)}
     out["symmetry_index"] = {"stance": _f(g.stance_si), "step": _f(g.step_si)}
