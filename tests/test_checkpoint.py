@@ -7,6 +7,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import warnings
 from pathlib import Path
 
 import flax.struct
@@ -153,7 +154,10 @@ def test_corrupt_newest_falls_back(tmp_path, how):
     assert step == 2
     assert_bit_equal(state, big(2))
     msgs = [str(w.message) for w in rec]
-    assert any(str(d / "3") in m and "corrupt" in m for m in msgs), msgs
+    # one line: the step set aside, why, where it went and the step resumed from
+    assert len(msgs) == 1 and "\n" not in msgs[0], msgs
+    assert str(d / "3") in msgs[0] and "corrupt" in msgs[0] and str(d / "corrupt") in msgs[0], msgs
+    assert msgs[0].endswith("resuming from step 2"), msgs
     # the bad step is moved aside (not deleted), so training can go on saving step 3 again
     assert step_dirs(d) == [1, 2]
     assert any((d / "corrupt").iterdir())
@@ -173,10 +177,11 @@ def test_all_corrupt_raises(tmp_path):
     _corrupt(d / "1", "garbage")
     _corrupt(d / "2", "delete_meta")
     ck = Checkpointer(d, fingerprint=FP)
-    with pytest.warns(CorruptCheckpointWarning):
+    with warnings.catch_warnings():  # nothing set aside: the error alone says it, naming each step
+        warnings.simplefilter("error", CorruptCheckpointWarning)
         with pytest.raises(CheckpointError, match="corrupt") as ei:
             ck.restore(make_state(0))
-    assert str(d) in str(ei.value)
+    assert str(d) in str(ei.value) and "step 1:" in str(ei.value) and "step 2:" in str(ei.value)
     assert step_dirs(d) == [1, 2]  # nothing moved or deleted
     ck.close()
 

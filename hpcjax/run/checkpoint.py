@@ -146,6 +146,42 @@ def _diff_keys(diffs: list[str]) -> list[str]:
     return [d.split(":", 1)[0] for d in diffs]
 
 
+def _first_line(e: Exception, n: int = 200) -> str:
+    """An exception's message, short: its first line, without TensorStore's spec dump."""
+    line = (str(e).strip().splitlines() or [""])[0].split(". See full TensorStore details")[0]
+    return line if len(line) <= n else line[: n - 3] + "..."
+
+
+def _orbax_noise(u) -> bool:
+    """An unraisable exception of one of orbax's abandoned reads (see _drop_orbax_noise)."""
+    e, code = u.exc_value, getattr(u.object, "cr_code", None)
+    if code is not None and "orbax" in code.co_filename:
+        return True
+    return isinstance(e, RuntimeError) and "Event loop is closed" in str(e) and "orbax" in repr(u.object)
+
+
+def _drop_orbax_noise() -> None:
+    """When orbax fails to read one array of a damaged checkpoint it abandons its other
+    in-flight reads; their coroutines are finalised later (at any later garbage collection, or
+    at exit) and raise the same read error, "Event loop is closed" or GeneratorExit, which
+    Python prints as dozens of "Exception ignored in <coroutine ...>" tracebacks. The failure
+    itself is reported by restore (one warning line, or CheckpointError), so from the first
+    failed read on, this process drops unraisable exceptions of orbax's coroutines (and only
+    those)."""
+    import sys
+
+    hook = sys.unraisablehook
+    if getattr(hook, "_hpcjax_drops_orbax_noise", False):
+        return
+
+    def filtered(u):
+        if not _orbax_noise(u):
+            hook(u)
+
+    filtered._hpcjax_drops_orbax_noise = True
+    sys.unraisablehook = filtered
+
+
 # ----------------------------------------------------------------------------- checkpointer
 
 
@@ -291,9 +327,9 @@ class Checkpointer:
     def restore(self, template) -> tuple[int, object] | None:
         """(step, state) from the newest good checkpoint, restored into ``template``'s pytree type.
 
-        None if there are no checkpoints. Corrupt steps are skipped with a
-        ``CorruptCheckpointWarning`` (and, when an older good step is used, moved to
-        ``directory/corrupt/`` so that training can continue saving). Raises
+        None if there are no checkpoints. Corrupt steps are skipped; when an older good step is
+        used they are moved to ``directory/corrupt/`` (so that training can continue saving),
+        one ``CorruptCheckpointWarning`` line each. Raises
         ``CheckpointError`` on a fingerprint or structure mismatch, or if every step is corrupt.
         """
         if self._closed:
@@ -312,7 +348,6 @@ class Checkpointer:
         skipped: list[int] = []
         for s in reversed(steps):
             if s in bad:
-                self._warn_corrupt(s, bad[s])
                 skipped.append(s)
                 continue
             meta = metas[s]
@@ -330,13 +365,12 @@ class Checkpointer:
                     if sha256(x) != d["sha256"]:
                         raise ValueError(f"checksum mismatch for leaf {d['path']!r} (array data damaged)")
             except Exception as e:  # noqa: BLE001 - unreadable/garbage data means corrupt
-                why = f"{type(e).__name__}: {str(e)[:300]}"
-                bad[s] = why
-                self._warn_corrupt(s, why)
+                _drop_orbax_noise()
+                bad[s] = f"{type(e).__name__}: {_first_line(e)}"
                 skipped.append(s)
                 continue
             if skipped:
-                self._quarantine(skipped)
+                self._quarantine(skipped, bad, s)
             return s, restored
 
         details = "; ".join(f"step {s}: {bad[s]}" for s in reversed(steps))
@@ -355,29 +389,23 @@ class Checkpointer:
 
     # -- internals ------------------------------------------------------------------------
 
-    def _warn_corrupt(self, step: int, why: str) -> None:
-        warnings.warn(
-            f"checkpoint step {step} at {self._step_dir(step)} is corrupt and was skipped: {why}",
-            CorruptCheckpointWarning,
-            stacklevel=3,
-        )
-
-    def _quarantine(self, steps: list[int]) -> None:
-        """Move corrupt steps newer than the restored one out of the way (never deleted)."""
+    def _quarantine(self, steps: list[int], why: dict, resumed: int) -> None:
+        """Move corrupt steps newer than the restored one out of the way (never deleted): one
+        warning line per step, naming it, why it is corrupt and where it went."""
         qdir = self.directory / _QUARANTINE
         for s in steps if jax.process_index() == 0 else ():  # one process moves shared files
             src = self._step_dir(s)
             if not src.exists():
                 continue
-            qdir.mkdir(exist_ok=True)
             dst = qdir / f"{s}-{time.time_ns()}"
             try:
+                qdir.mkdir(exist_ok=True)
                 src.rename(dst)
+                done = f"set aside as {dst}"
             except OSError as e:
-                warnings.warn(f"could not move corrupt checkpoint {src} to {dst}: {e}", CorruptCheckpointWarning,
-                              stacklevel=3)
-                continue
-            warnings.warn(f"moved corrupt checkpoint {src} to {dst}", CorruptCheckpointWarning, stacklevel=3)
+                done = f"could not be set aside ({e.strerror or e})"
+            warnings.warn(f"checkpoint {src} is corrupt ({why[s]}); {done}; resuming from step {resumed}",
+                          CorruptCheckpointWarning, stacklevel=3)
         self._mgr.reload()
 
     def _structure_message(self, step: int, saved, current) -> str:
