@@ -208,9 +208,24 @@ class SweepStore:
         d = self.checkpoint_dir(group)
         return max([int(p.name) for p in d.iterdir() if p.name.isdigit()], default=0) if d.is_dir() else 0
 
-    def _done(self, processes: int) -> dict:
-        return {g.id: all((self.out / "groups" / g.id / f"shard-{p}.npz").is_file() for p in range(processes))
-                for g in self.spec.groups}
+    def _done(self, processes: int, warn=None) -> dict:
+        """{group id: every process's shard is there and readable}. An unreadable shard (a
+        damaged file) leaves its group to be run again, from its checkpoints; warn(message)
+        names it."""
+        done = {}
+        for g in self.spec.groups:
+            shards = [self.out / "groups" / g.id / f"shard-{p}.npz" for p in range(processes)]
+            ok = all(s.is_file() for s in shards)
+            for s in shards if ok else ():
+                try:
+                    load_records(s)
+                except ValueError as e:
+                    ok = False
+                    if warn is not None:
+                        warn(f"{e}; group {g.id} is run again from its checkpoints")
+                    break
+            done[g.id] = ok
+        return done
 
     def check(self, resume: bool) -> list | None:
         """The groups to run (None: the sweep is finished); the layout a resume must keep."""
@@ -231,8 +246,14 @@ class SweepStore:
                                      f"process(es), {self.layout['devices']} device(s)) than the run began with "
                                      f"({saved}); unfinished groups resume only on the same layout")
                 self.layout = saved
-        done = self._done(int(self.layout["processes"]))
+        done = self._done(int(self.layout["processes"]), warn=self._warn)
         return [g for g in self.spec.groups if not done[g.id]]
+
+    @staticmethod
+    def _warn(message: str) -> None:
+        import warnings
+
+        warnings.warn(message, RuntimeWarning, stacklevel=2)
 
     def begin(self, todo) -> None:
         import jax
