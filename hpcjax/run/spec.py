@@ -814,8 +814,10 @@ def for_protocol(path) -> Spec:
         raise ValueError(f"protocol file not found: {path}")
     try:
         data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: malformed TOML ({e})") from None
+    except OSError as e:
+        raise ValueError(f"cannot read {path}: {e.strerror}") from None
     unknown = sorted(set(data) - set(PROTOCOL_SCHEMA))
     if unknown:
         raise ValueError(f"{path}: unknown section(s) {', '.join(unknown)}; valid: {', '.join(PROTOCOL_SCHEMA)}")
