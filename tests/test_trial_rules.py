@@ -369,6 +369,25 @@ def test_the_first_step_records_no_cost():
     np.testing.assert_array_equal(rec.score_cost, 1.5)
 
 
+def test_diverged_marks_a_non_finite_cost_or_weights():
+    """Record.diverged: the learner's cost of a valid gait (with a previous transition) is not
+    finite, or its weights are not (bad_net), on an active step; nothing else."""
+    algo = stub()
+    s = trial.init(CFG, algo, jax.random.PRNGKey(0), TARGET).replace(have_prev=jnp.ones((), bool))
+    g = gait()
+    sf = resets.safety(CFG, g.status, g.valid, s.fail_streak, s.since_reset, s.quick_fails, None)
+    on, off, u = jnp.ones((), bool), jnp.zeros((), bool), jnp.zeros((4, 3))
+    rec = lambda st=s, o=outcome(g=g), active=on, bad=off: bool(
+        trial._record(st, o, jnp.zeros(4, bool), sf, u, active, bad).diverged)
+    assert not rec()
+    assert rec(o=outcome(g=g, U=np.inf)) and rec(o=outcome(g=g, U=np.nan))
+    assert rec(bad=on)
+    assert not rec(o=outcome(g=g, U=np.inf), active=off) and not rec(bad=on, active=off)  # a finished trial
+    assert not rec(st=s.replace(have_prev=off), o=outcome(g=g, U=np.nan))  # no transition: the cost is not read
+    assert not rec(o=outcome(g=gait([-1] * 4, False), U=np.nan))  # an invalid gait has no cost to read
+    assert not bool(trial._record(s, outcome(g=g), jnp.zeros(4, bool), sf, u, on).diverged)  # learning off
+
+
 @pytest.mark.parametrize("name", ["cmarl", "single", "coma", "maddpg"])
 def test_every_learner_gets_the_environments_cost(name):
     """The stage cost is the environment's (hpcjax.env.cost); each learner names the form it

@@ -283,7 +283,7 @@ def _act(cfg: TrialConfig, algo: Algorithm, learner, o: Outcome, key):
     return u, v, u_imp
 
 
-def _record(s: TrialState, o: Outcome, learned, sf: Safety, u_imp, active, bad_net) -> Record:
+def _record(s: TrialState, o: Outcome, learned, sf: Safety, u_imp, active, bad_net=None) -> Record:
     """Record: what this step saw and did (the costs are NaN before the first transition)."""
     g = o.gait
     bad_cost = s.have_prev & g.valid & ~jnp.all(jnp.isfinite(o.U))
