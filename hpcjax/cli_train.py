@@ -36,10 +36,16 @@ def _fmt(d):
     return f"{m:.{digits}f} ± {s:.{digits}f}"
 
 
+def _diverged(part) -> str:
+    """Trials whose cost or weights became non-finite ("—": records made before it was counted)."""
+    n = part.get("diverged")
+    return "—" if n is None else f"{n} of {part['trials']}"
+
+
 def report_table(runs: dict, prefix: str = "train") -> str:
     from hpcjax.report import metrics
 
-    head = "| run | algo | task | trials (seeds) | " + " | ".join(metrics.CRITERIA) + " | safety resets |"
+    head = "| run | algo | task | trials (seeds) | " + " | ".join(metrics.CRITERIA) + " | safety resets | diverged |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for label, (summ, _) in runs.items():
         for algo, s in summ.items():
@@ -48,14 +54,16 @@ def report_table(runs: dict, prefix: str = "train") -> str:
                 continue
             cells = [_fmt(part[c]) for c in metrics.CRITERIA]
             lines.append(f"| {label} | {algo} | {s.get('task', '')} | {part['trials']} ({part['seeds']}) | " + " | ".join(cells)
-                         + f" | {_fmt(part['safety_resets'])} |")
+                         + f" | {_fmt(part['safety_resets'])} | {_diverged(part)} |")
     return "\n".join(lines)
 
 
 def _report(args) -> int:
+    from hpcjax import io
     from hpcjax.report import curves
     from hpcjax.run import results
 
+    io.check_writable(args.out or args.runs[0], "--out" if args.out else "the run folder", folder=True)
     from hpcjax.report import tables
 
     runs, written = {}, []
@@ -122,7 +130,9 @@ def add_commands(sub) -> None:
     t.add_argument("--protocol", default="authors", choices=list(protocol.PROTOCOLS),
                    help="learning protocol: the rule switches (hpcjax/train/protocol.py) the config starts from")
     add_config_args(t, "TOML (or JSON) overrides of the training config, over the protocol")
-    t.add_argument("--chunk", type=int, default=25, help="learning steps per jitted chunk")
+    t.add_argument("--chunk", type=int, default=None,
+                   help=f"learning steps per jitted chunk; must divide --steps (default: the largest divisor of "
+                        f"--steps up to {specs.DEFAULT_CHUNK})")
     t.add_argument("--checkpoint-every", type=int, default=1, help="chunks between checkpoints")
     t.add_argument("--eval-steps", type=int, default=specs.DEFAULT_EVAL_STEPS,
                    help="evaluation-pass steps after training (learned policy, no learning or noise); 0: none")

@@ -108,8 +108,7 @@ def test_help_shows_defaults_and_choices(capsys):
     for command, shown in [("train", ["(default: 300)", "cmarl, coma, maddpg, single", "--set KEY=VALUE"]),
                            ("sweep", ["--set KEY=VALUE"]), ("reproduce", ["--set KEY=VALUE"]),
                            ("simulate", ["(default: 2)"])]:
-        with pytest.raises(SystemExit):
-            cli.main([command, "--help"])
+        assert cli.main([command, "--help"]) == 0
         out = capsys.readouterr().out
         for s in shown:
             assert s in out, (command, s)
