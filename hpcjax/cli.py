@@ -192,6 +192,9 @@ def main(argv=None) -> int:
 
     from hpcjax import provenance
 
+    import hpcjax
+
+    hpcjax.configure()  # float64 and the compilation cache before any config exists (`import hpcjax` sets neither)
     argv = _join_signed(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     try:
@@ -203,9 +206,6 @@ def main(argv=None) -> int:
     shown = warnings.showwarning
     if not debug:
         warnings.showwarning = _one_line_warning
-    import hpcjax
-
-    hpcjax.configure()  # float64 and the compilation cache: `import hpcjax` sets neither
     try:
         return args.run(args)
     except KeyboardInterrupt:

@@ -16,7 +16,8 @@ from flax import struct
 class Bounds:
     success_peak_deg: float = 1.5
     success_duration: float = 0.02
-    fail_peak_deg: jnp.ndarray = struct.field(default_factory=lambda: jnp.asarray(2.0 * np.array([7.0, 5.0, 6.0, 4.0])))
+    # NumPy float64 defaults: a config made before hpcjax.configure() (float64) must not hold float32
+    fail_peak_deg: jnp.ndarray = struct.field(default_factory=lambda: 2.0 * np.array([7.0, 5.0, 6.0, 4.0]))
     fail_duration: float = 0.12
 
 

@@ -4,6 +4,7 @@ without a recompile; static ones (shapes, loop bounds) are part of the jit key."
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from hpcjax.env.spaces import ACTION_BOUNDS, N_PHASES  # noqa: F401 (the environment's shape and bounds, re-exported)
@@ -19,13 +20,14 @@ class LearnConfig:
     gamma: float = 0.90  # Agent/dHDP.m (0.95 in other scripts; engine-v1 used 0.95)
     # the environment's cost (hpcjax.env.cost), its parameters here under learn.*:
     # stage cost U = x^T diag(R_x) x + R_v v^2 + u^T diag(R_u) u + mu h^2 (x: dtau, dlam, dP, dD)
-    R_x: jnp.ndarray = struct.field(default_factory=lambda: 25.0 * jnp.array([0.25, 0.25, 1.0, 1.0]))
-    R_u: jnp.ndarray = struct.field(default_factory=lambda: 25.0 * 0.01 * jnp.ones(3))
+    # NumPy float64 defaults: a config made before hpcjax.configure() (float64) must not hold float32
+    R_x: jnp.ndarray = struct.field(default_factory=lambda: 25.0 * np.array([0.25, 0.25, 1.0, 1.0]))
+    R_u: jnp.ndarray = struct.field(default_factory=lambda: 25.0 * 0.01 * np.ones(3))
     R_v: float = 25.0 * 0.1
     mu: float = 25.0
     human_bound: float = 0.15  # m of step length per unit human action (GameActionBound; engine-v1: 0.05)
     lam_ref: float = 0.75  # m, reference step length lambda_o
-    action_bounds: jnp.ndarray = struct.field(default_factory=lambda: jnp.array(ACTION_BOUNDS))
+    action_bounds: jnp.ndarray = struct.field(default_factory=lambda: np.array(ACTION_BOUNDS, dtype=np.float64))
     critic_tol: float = 1e-3  # stop once 0.5 eps^2 < critic_tol
     actor_tol: float = 1e-2  # stop once 0.5 Q^2 < actor_tol
     actuator_noise: float = 0.01  # exploration, in units of the action bound
