@@ -401,8 +401,8 @@ def test_variants_are_groups_with_their_own_programs(tmp_path):
     base = dict(SPEC, tasks=["level"], seeds=[0], steps=2, chunk=2, eval_steps=0, grid={})
     plain = specs.for_sweep(base, ROOT)
     var = specs.for_sweep(dict(base, variants={"same": {}, "full": {"in_band_rule": "engine-v1"}}), ROOT)
-    assert [g for g, _, _ in var.groups()] == ["same-cmarl-level", "full-cmarl-level"]
-    assert var.cfg_for("full-cmarl-level").in_band_rule == "engine-v1"
+    assert [g.id for g in var.groups] == ["same-cmarl-level", "full-cmarl-level"]
+    assert var.cfg_for(var.group("full-cmarl-level")).in_band_rule == "engine-v1"
     run.execute(plain, tmp_path / "a", progress=False)
     run.execute(var, tmp_path / "b", progress=False)
     a = _records(tmp_path / "a", "cmarl-level")

@@ -859,14 +859,7 @@ def for_protocol(path, overrides=None) -> Spec:
     from hpcjax.sim import tasks
 
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"protocol file not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{path}: malformed TOML ({e})") from None
-    except OSError as e:
-        raise ValueError(f"cannot read {path}: {e.strerror}") from None
+    data = _read_table(path, "protocol file")
     unknown = sorted(set(data) - set(PROTOCOL_SCHEMA))
     if unknown:
         hint = "".join(did_you_mean(k, PROTOCOL_SCHEMA) for k in unknown)
