@@ -418,7 +418,7 @@ def protocol_config(name, config=None, base_dir: Path = Path("."), where: str = 
         raise ValueError(f"{where} must be a path or a table of overrides, got {config!r}")
     for k in ("task", "steps"):
         if k in data:
-            raise ValueError(f"{label}: key {k!r} is set by the command's own {'tasks' if k == 'task' else 'steps'} setting")
+            raise ValueError(f"{label} key {k!r} is set by the command's own {'tasks' if k == 'task' else 'steps'} setting")
     return config_from_dict(data, base, label)
 
 
