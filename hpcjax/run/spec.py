@@ -443,7 +443,7 @@ def protocol_config(name, config=None, base_dir: Path = Path("."), where: str = 
         raise ValueError(f"{where} must be a path or a table of overrides, got {config!r}")
     for k in ("task", "steps"):
         if k in data:
-            raise ValueError(f"{label}: key {k!r} is set by the command's own {'tasks' if k == 'task' else 'steps'} setting")
+            raise ValueError(f"{label} key {k!r} is set by the command's own {'tasks' if k == 'task' else 'steps'} setting")
         if any(o == k or o.startswith(f"{k}.") for o in overrides or {}):
             raise ValueError(f"--set {k}: set by the command's own {'tasks' if k == 'task' else 'steps'} setting")
     cfg = config_from_dict(data, base, label)
