@@ -462,7 +462,9 @@ def test_ctrl_c_exits_130_and_the_run_resumes(finished, tmp_path, capsys):
     p = subprocess.Popen([sys.executable, "-m", "hpcjax.cli", *train(out)], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, env=env)
     deadline = time.time() + 300
-    while time.time() < deadline and p.poll() is None and not (out / "config.json").exists():
+    # in the chunk loop (a first chunk's metrics written): a SIGINT that lands inside XLA's
+    # compilation is lost by the process (measured: the run then finishes with exit 0)
+    while time.time() < deadline and p.poll() is None and not (out / "metrics.csv").exists():
         time.sleep(0.02)
     assert p.poll() is None, p.communicate()
     p.send_signal(signal.SIGINT)

@@ -67,7 +67,9 @@ def test_human_action_moves_step_length_monotonically(walker, sim_cfg):
     assert np.all(np.diff(g.step_err) > 0), g.step_err
     slope = np.polyfit(np.asarray(vs), g.prosthetic.step, 1)[0]
     assert 0.7 < slope < 1.3  # about one metre of step length per metre of v
-    assert np.ptp(g.intact.step) < 0.02
+    # 2.5 cm under the authors' step rule (peaks of the smoothed foot difference, issue #12);
+    # 1.2 cm under the earlier largest-lead-in-STF rule
+    assert np.ptp(g.intact.step) < 0.03
 
     both = run(sim_cfg.replace(human_hips="both"))
     for steps in (both.prosthetic.step, both.intact.step):
@@ -89,7 +91,7 @@ def test_sensor_noise_from_key(walker, sim_cfg):
     assert not np.allclose(a.peak_err_deg, b.peak_err_deg)
     noise = np.asarray(a.peak_err_deg - clean.peak_err_deg)
     assert np.all(np.abs(noise) < 6 * rollout.SENSOR_NOISE_DEG) and np.any(noise != 0)
-    np.testing.assert_allclose(a.duration_err, clean.duration_err)
+    np.testing.assert_allclose(a.duration_err, clean.duration_err, rtol=0, atol=1e-12)  # rounding only
 
 
 def test_mjx_terms_match_closed_form(walker):
