@@ -18,30 +18,19 @@ QUICK = ROOT / "experiments" / "quick_impedances.csv"
 def _files(tmp_path):
     cfg = tmp_path / "base.toml"
     cfg.write_text("reset_all_after = 4\n[learn]\nlr_critic = 0.05\n")
+    # the same words, word for word, in a protocol's [trials] and a sweep file
+    shared = f"""impedances = "{QUICK}"
+rows = "1:3"
+seeds = 2
+seed0 = 3
+config = "base.toml"
+steps = 6
+eval_steps = 10
+"""
     proto = tmp_path / "proto.toml"
-    proto.write_text(f"""[trials]
-impedances = "{QUICK}"
-rows = "1:3"
-seeds = 2
-seed0 = 3
-config = "base.toml"
-steps = 6
-eval_steps = 10
-[benchmark]
-task = "level"
-algorithms = ["cmarl"]
-""")
+    proto.write_text("[trials]\n" + shared + '[benchmark]\ntask = "level"\nalgorithms = ["cmarl"]\n')
     sweep = tmp_path / "sweep.toml"
-    sweep.write_text(f"""algos = ["cmarl"]
-tasks = ["level"]
-impedances = "{QUICK}"
-rows = "1:3"
-seeds = 2
-seed0 = 3
-config = "base.toml"
-steps = 6
-eval_steps = 10
-""")
+    sweep.write_text('algos = ["cmarl"]\ntasks = ["level"]\n' + shared)
     return cfg, proto, sweep
 
 
