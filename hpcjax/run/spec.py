@@ -395,13 +395,6 @@ def _read_table(path: Path, what: str) -> dict:
     return data
 
 
-def load_config(path, base=None):
-    """The config file's keys over `base` (default TrialConfig(), protocol `authors`)."""
-    if path is None:
-        return config_from_dict({}, base)
-    return config_from_dict(_read_table(Path(path), "config file"), base)
-
-
 def parse_set(items) -> dict:
     """--set KEY=VALUE ... -> {dotted key: value}; VALUE is read as a TOML value (0.001, true,
     [1, 2], "tanh"), a bare word as a string."""
