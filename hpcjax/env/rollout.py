@@ -117,10 +117,10 @@ def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0)
         phase=jnp.array([fsic.SWF, fsic.STF], jnp.int32), rate_avg=jnp.zeros(2)
     )
 
-    def tick(carry, n):
+    def tick(carry, path):
         q, v, knees = carry
-        t = n * cfg.tick
-        mass, force, jac, load = dynamics.linearise(w, task, t, q, v, amp, terms)
+        hip = lambda s: dynamics.scale_hips(w, task, path[s], amp)
+        mass, force, jac, load = dynamics.linearise(w, task, q, v, hip(0), terms)
         knees = jax.vmap(lambda s, qq, qd, own, other: fsic.next_phase(cfg.rules, s, qq, qd, own, other))(
             knees, q[2:], v[2:], load, load[::-1]
         )
@@ -128,15 +128,16 @@ def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0)
         torque = -w.gear * c
         q1, v1 = dynamics.advance(q, v, mass, force, jac, torque, h)
         for s in range(1, cfg.substeps):
-            m2, f2, j2, _ = dynamics.linearise(w, task, t + s * h, q1, v1, amp, terms)
+            m2, f2, j2, _ = dynamics.linearise(w, task, q1, v1, hip(s), terms)
             q1, v1 = dynamics.advance(q1, v1, m2, f2, j2, torque, h)
         return (q1, v1, knees), (q, knees.phase, load)
 
     ns = jnp.arange(cfg.ticks)
-    q0, v0 = dynamics.initial_state(w, task)
-    _, (qs, phases, loads) = jax.lax.scan(tick, (q0, v0, knees0), ns)
     t = ns * cfg.tick
-    hip = jax.vmap(lambda tt: dynamics.hips(w, task, tt, amp)[0])(t)
+    paths = dynamics.hip_path(w, task, t[:, None] + h * jnp.arange(cfg.substeps))  # (ticks, substeps, 3, 2)
+    q0, v0 = dynamics.initial_state(w, task)
+    _, (qs, phases, loads) = jax.lax.scan(tick, (q0, v0, knees0), paths)
+    hip = dynamics.scale_hips(w, task, paths[:, 0], amp)[0]
     return Trace(t=t, q=qs, phase=phases, hip=hip, foot_load=loads)
 
 

@@ -21,19 +21,32 @@ from hpcjax.sim.model import PLATFORM_TOP, Walker
 from hpcjax.sim.tasks import Task
 
 
-def hips(w: Walker, task: Task, t, amplitude):
-    """Prescribed hip angle, rate and acceleration, [left, right] each; `amplitude` scales the
-    swing about the mean hip angle (the human's step-length channel)."""
+def hip_path(w: Walker, task: Task, t):
+    """The hips' spline angle, rate and acceleration at time t before the human's scaling,
+    [left, right] each. It depends on time and task only, so a rollout computes it for all
+    its steps before the loop, once for the whole batch."""
     ts = task.time_scale
     out = []
     for s in (w.hip_l, w.hip_r):
-        out.append(jnp.stack(spline.evaluate(s, t * ts)))
-    y, yd, ydd = jnp.stack(out, axis=1)  # each (2,)
+        out.append(jnp.stack(spline.evaluate(s, t * ts), axis=-1))
+    return jnp.stack(out, axis=-1)  # (..., 3, 2): value/rate/acceleration x [left, right]
+
+
+def scale_hips(w: Walker, task: Task, path, amplitude):
+    """Prescribed hip angle, rate and acceleration from `hip_path`; `amplitude` [left, right]
+    scales the swing about the mean hip angle (the human's step-length channel)."""
+    ts = task.time_scale
+    y, yd, ydd = path[..., 0, :], path[..., 1, :], path[..., 2, :]
     return (
         w.hip_mean + amplitude * (y - w.hip_mean),
         amplitude * ts * yd,
         amplitude * ts * ts * ydd,
     )
+
+
+def hips(w: Walker, task: Task, t, amplitude):
+    """Prescribed hip angle, rate and acceleration at time t, [left, right] each."""
+    return scale_hips(w, task, hip_path(w, task, t), amplitude)
 
 
 def _u(a):  # unit vector down a segment at angle a from the vertical
@@ -226,11 +239,10 @@ def solve(a, b):
     return jnp.stack(x)
 
 
-def linearise(w: Walker, task: Task, t, q, v, amplitude, terms=None):
+def linearise(w: Walker, task: Task, q, v, hip, terms=None):
     """Mass matrix, passive force, its velocity Jacobian and the feet's vertical contact forces
-    at one state. `terms(q, v, hip) -> (M, F, foot_fy)` swaps in another source of the
-    rigid-body terms (the MJX one)."""
-    hip = hips(w, task, t, amplitude)
+    at one state with the hips at `hip` (from `hips`). `terms(q, v, hip) -> (M, F, foot_fy)`
+    swaps in another source of the rigid-body terms (the MJX one)."""
     if terms is None:
         mass = mass_matrix(w, q, hip)
         force = lambda vv: passive_forces(w, task, q, vv, hip)
