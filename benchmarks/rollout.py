@@ -141,6 +141,7 @@ def jax_bench(batches, repeats: int, devices: int = 1) -> dict:
     out["peak_rss_mb"] = peak_rss_mb(hwm=devices > 1)
     out["jax_version"] = jax.__version__
     out["substeps"] = cfg.substeps
+    out["integrator"] = cfg.integrator
     out["tick_s"] = cfg.tick
     out["duration_s"] = cfg.duration
     return out
@@ -195,7 +196,7 @@ def peer_bench(n_evals: int | None, workers: int | None, rounds: int = PEER_ROUN
 
 def table(res: dict) -> str:
     lines = [
-        f"2.2 s walker evaluations, {res['substeps']} x {res['tick_s'] * 1e3 / res['substeps']:g} ms physics steps "
+        f"2.2 s walker evaluations, {res['substeps']} x {res['tick_s'] * 1e3 / res['substeps']:g} ms {res['integrator']} physics steps "
         f"per {res['tick_s'] * 1e3:g} ms tick",
         f"JAX device: {res['device']}    CPU: {res['cpu']} ({res['cpu_count']} cores)",
         "",
@@ -273,6 +274,7 @@ def main(argv=None):
         "best_jax": best[1],
         "peak_rss_mb": peak_rss_mb(),
         "substeps": one["substeps"],
+        "integrator": one["integrator"],
         "tick_s": one["tick_s"],
         "duration_s": one["duration_s"],
         "device": one["device"],

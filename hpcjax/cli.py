@@ -68,7 +68,7 @@ def _simulate(args) -> int:
     from hpcjax.sim import model
 
     w = model.load()
-    cfg = rollout.SimConfig(substeps=args.substeps, backend=args.backend)
+    cfg = rollout.SimConfig(substeps=args.substeps, backend=args.backend, integrator=args.integrator)
     trace = jax.jit(lambda i, a: rollout.simulate(w, cfg, task, i, a))(imp, v)
     g = jax.jit(lambda tr: rollout.gait_features(cfg, tr))(trace)
     trace, g = jax.tree.map(np.asarray, (trace, g))
@@ -147,7 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--fps", type=float, default=20.0, help="frames per second of --animate/--render (default 20)")
     s.add_argument("--speed", type=float, default=0.5,
                    help="simulated seconds per second of --animate/--render (default 0.5: half speed)")
-    s.add_argument("--substeps", type=int, default=2, help="physics steps per 1 ms control tick")
+    s.add_argument("--substeps", type=int, default=1, help="physics steps per 1 ms control tick")
+    s.add_argument("--integrator", default="trapezoid", choices=["trapezoid", "euler"],
+                   help="physics step: linearly implicit trapezoid (2nd order) or engine v1's Euler (1st order, use --substeps 2)")
     s.add_argument("--backend", default="analytic", choices=["analytic", "mjx"], help="rigid-body terms: closed form or MJX")
     s.set_defaults(run=_simulate)
 

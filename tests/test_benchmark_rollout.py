@@ -44,7 +44,7 @@ def test_json_contract(bench_json):
     assert r["device_2dev"].startswith("2 x cpu")
     for key in ("peer_evals_per_s", "ratio_vs_peer", "peak_rss_mb", "substeps", "tick_s"):
         assert _positive(r[key]), (key, r[key])
-    assert r["substeps"] == 2 and r["tick_s"] == pytest.approx(1e-3)
+    assert r["substeps"] == 1 and r["integrator"] == "trapezoid" and r["tick_s"] == pytest.approx(1e-3)
     assert isinstance(r["device"], str) and r["device"]
     best = max(list(r["evals_per_s"].values()) + list(r["evals_per_s_2dev"].values()))
     assert r["ratio_vs_peer"] == pytest.approx(best / r["peer_evals_per_s"])

@@ -27,8 +27,11 @@ class SimConfig:
 
     duration: float = struct.field(pytree_node=False, default=2.2)
     tick: float = struct.field(pytree_node=False, default=1e-3)
-    substeps: int = struct.field(pytree_node=False, default=2)  # 0.5 ms physics steps per 1 ms tick
+    substeps: int = struct.field(pytree_node=False, default=1)  # physics steps per 1 ms tick
     backend: str = struct.field(pytree_node=False, default="analytic")  # or "mjx"
+    # "trapezoid": linearly implicit trapezoidal step (theta = 1/2, second order); "euler": the
+    # first-order linearly implicit Euler step of engine v1 (run it with substeps=2)
+    integrator: str = struct.field(pytree_node=False, default="trapezoid")
     feature_rate: float = struct.field(pytree_node=False, default=300.0)  # Hz, the authors' recording rate
     rules: fsic.Rules = fsic.Rules()
     bounds: safety.Bounds = safety.Bounds()
@@ -96,6 +99,15 @@ def human_amplitude(cfg: SimConfig, human_action):
     raise ValueError(f"unknown human_hips {cfg.human_hips!r}; choose 'prosthetic' or 'both'")
 
 
+INTEGRATORS = {"trapezoid": 0.5, "euler": 1.0}  # name -> theta of dynamics.advance
+
+
+def integrator_theta(name: str) -> float:
+    if name not in INTEGRATORS:
+        raise ValueError(f"unknown integrator {name!r}; choose one of {sorted(INTEGRATORS)}")
+    return INTEGRATORS[name]
+
+
 def _terms(cfg: SimConfig, w: Walker, task: Task):
     if cfg.backend == "analytic":
         return None
@@ -113,6 +125,7 @@ def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0)
     amp = human_amplitude(cfg, jnp.asarray(human_action, jnp.float64))
     terms = _terms(cfg, w, task)
     h = cfg.tick / cfg.substeps
+    theta = integrator_theta(cfg.integrator)
     knees0 = fsic.KneeState(
         phase=jnp.array([fsic.SWF, fsic.STF], jnp.int32), rate_avg=jnp.zeros(2)
     )
@@ -126,10 +139,10 @@ def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0)
         )
         c = jax.vmap(fsic.command)(imp, knees.phase, q[2:], v[2:])
         torque = -w.gear * c
-        q1, v1 = dynamics.advance(q, v, mass, force, jac, torque, h)
+        q1, v1 = dynamics.advance(q, v, mass, force, jac, torque, h, theta)
         for s in range(1, cfg.substeps):
             m2, f2, j2, _ = dynamics.linearise(w, task, q1, v1, hip(s), terms)
-            q1, v1 = dynamics.advance(q1, v1, m2, f2, j2, torque, h)
+            q1, v1 = dynamics.advance(q1, v1, m2, f2, j2, torque, h, theta)
         return (q1, v1, knees), (q, knees.phase, load)
 
     ns = jnp.arange(cfg.ticks)

@@ -254,7 +254,8 @@ RULE = Choice()
 RANGES = {
     # the simulator (hpcjax.env.rollout.SimConfig)
     "sim.duration": GT0, "sim.tick": GT0, "sim.substeps": COUNT,
-    "sim.backend": Choice(("analytic", "mjx")), "sim.feature_rate": GT0,
+    "sim.backend": Choice(("analytic", "mjx")), "sim.integrator": Choice(("trapezoid", "euler")),
+    "sim.feature_rate": GT0,
     "sim.rules.stf_angle": FINITE, "sim.rules.swf_angle": FINITE, "sim.rules.rate": FINITE, "sim.rules.load": GE0,
     "sim.bounds.success_peak_deg": GT0, "sim.bounds.success_duration": GT0, "sim.bounds.fail_peak_deg": GT0,
     "sim.bounds.fail_duration": GT0,

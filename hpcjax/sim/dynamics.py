@@ -7,9 +7,11 @@ MJX from the MJCF, and the tests hold the two together.
 
 Contact is Simbody's Hunt-Crossley on six spheres (feet, knees, hips); with prescribed hips
 a foot's effective mass is tens of grams and the friction slope at zero slip is steep, so an
-explicit step above ~0.2 ms is unstable. `step` is linearly implicit in velocity,
-(M - h dF/dv) dv = h F, with dF/dv from forward-mode autodiff of the force function; its error
-is first order in h, no longer set by the stiffness.
+explicit step above ~0.2 ms is unstable. `advance` is linearly implicit in velocity,
+(M - theta h dF/dv) dv = h F, with dF/dv from forward-mode autodiff of the force function, so
+its stability no longer depends on the stiffness. theta = 1/2 with the trapezoidal position
+update is second order: one 1 ms step per control tick is more accurate against OpenSim than
+two 0.5 ms steps of the first-order theta = 1 (engine v1's) and costs half as much.
 """
 from __future__ import annotations
 
@@ -254,8 +256,10 @@ def linearise(w: Walker, task: Task, q, v, hip, terms=None):
     return mass, f, jac, foot_fy
 
 
-def advance(q, v, mass, force, jac, knee_torque, h):
-    """Linearly implicit Euler: (M - h dF/dv) dv = h F, then q += h v_new."""
+def advance(q, v, mass, force, jac, knee_torque, h, theta=1.0):
+    """Linearly implicit theta step: (M - theta h dF/dv) dv = h F, v += dv,
+    q += h (v + theta dv). theta = 1 is linearly implicit Euler (q += h v_new)."""
     rhs = force + jnp.concatenate([jnp.zeros(2), knee_torque])
-    v1 = v + solve(mass - h * jac, h * rhs)
-    return q + h * v1, v1
+    dv = solve(mass - (theta * h) * jac, h * rhs)
+    return q + h * (v + theta * dv), v + dv
+
