@@ -131,18 +131,24 @@ def initial_state(w: Walker, task: Task):
     return q, v
 
 
+def _dot2(a, b):
+    """a . b of two 2-vectors as elementwise arithmetic: a `dot` is its own kernel on XLA CPU
+    and ends the fusion around it, which cost more than the product itself."""
+    return a[0] * b[0] + a[1] * b[1]
+
+
 def hunt_crossley(w: Walker, task: Task, centre, velocity_at, mu_static):
     """Force on a sphere (world frame) and its contact point. velocity_at(x) is the body's
     velocity at point x."""
     n, tv, o = ground(task)
-    depth = w.radius - n @ (centre - o)
+    depth = w.radius - _dot2(n, centre - o)
     point = centre - (w.radius - 0.5 * depth) * n
     vel = velocity_at(point)
     d = jnp.maximum(depth, 0.0)
     fh = (4.0 / 3.0) * w.hc_k * d * jnp.sqrt(w.radius * w.hc_k * d)
-    f = fh * (1.0 + 1.5 * w.hc_c * (-(n @ vel)))
+    f = fh * (1.0 + 1.5 * w.hc_c * (-_dot2(n, vel)))
     f = jnp.where((depth > 0.0) & (f > 0.0), f, 0.0)
-    vs = tv @ vel
+    vs = _dot2(tv, vel)
     x = vs / w.v_transition
     shape = w.mu_dynamic + 2.0 * (mu_static - w.mu_dynamic) / (1.0 + x * x)
     mu = jnp.where(jnp.abs(x) < 1.0, x, jnp.sign(x)) * shape + w.mu_viscous * vs
