@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from hpcjax.sim import spline
 from hpcjax.sim.model import PLATFORM_TOP, Walker
@@ -51,7 +52,7 @@ def hips(w: Walker, task: Task, t, amplitude):
     return scale_hips(w, task, hip_path(w, task, t), amplitude)
 
 
-def _u(a):  # unit vector down a segment at angle a from the vertical
+def _u(a):  # unit vector down a segment at angle a from the vertical (components first)
     return jnp.stack([jnp.sin(a), -jnp.cos(a)])
 
 
@@ -139,8 +140,9 @@ def _dot2(a, b):
 
 def hunt_crossley(w: Walker, task: Task, centre, velocity_at, mu_static):
     """Force on a sphere (world frame) and its contact point. velocity_at(x) is the body's
-    velocity at point x."""
-    n, tv, o = ground(task)
+    velocity at point x. centre is (2,) or (2, spheres), components first."""
+    shape = (2,) + (1,) * (jnp.ndim(centre) - 1)
+    n, tv, o = (a.reshape(shape) for a in ground(task))
     depth = w.radius - _dot2(n, centre - o)
     point = centre - (w.radius - 0.5 * depth) * n
     vel = velocity_at(point)
@@ -168,56 +170,62 @@ def limit_torque(w: Walker, q, qd):
 
 
 def rigid_forces(w: Walker, q, v, hip):
-    """Gravity, velocity-product and prescribed-hip terms of M(q) qdd = F (no contact)."""
+    """Gravity, velocity-product and prescribed-hip terms of M(q) qdd = F (no contact).
+    Both legs are computed together as (2,) arrays (fewer, larger XLA kernels than a Python
+    loop over legs), and summed into the pelvis rows in the order left, right."""
     h, hd, hdd = hip
     g = w.gravity
     mtot = w.m_pelvis + 2.0 * (w.m_thigh + w.m_shank)
-    fp = jnp.stack([jnp.zeros(()), -mtot * g])
     js = w.m_shank * w.shank_com**2 + w.i_shank
-    fk = []
+    k = q[2:]
+    phi, phid = h + k, hd + v[2:]
+    uh, nh, up_, np_ = _u(h), _n(h), _u(phi), _n(phi)  # (2 components, 2 legs)
+    acc_thigh = hdd * nh - hd**2 * uh
+    a = w.m_thigh * w.thigh_com * acc_thigh
+    b = w.m_shank * (w.thigh_len * acc_thigh + w.shank_com * (hdd * np_ - phid**2 * up_))
+    fp = jnp.stack([jnp.zeros(()), -mtot * g])
     for i in range(2):
-        k, kd = q[2 + i], v[2 + i]
-        phi, phid = h[i] + k, hd[i] + kd
-        uh, nh, up_, np_ = _u(h[i]), _n(h[i]), _u(phi), _n(phi)
-        fp = fp - w.m_thigh * w.thigh_com * (hdd[i] * nh - hd[i] ** 2 * uh)
-        fp = fp - w.m_shank * (w.thigh_len * (hdd[i] * nh - hd[i] ** 2 * uh) + w.shank_com * (hdd[i] * np_ - phid**2 * up_))
-        fk.append(
-            -js * hdd[i]
-            - w.m_shank * w.shank_com * w.thigh_len * (hdd[i] * jnp.cos(k) + hd[i] ** 2 * jnp.sin(k))
-            - w.m_shank * g * w.shank_com * jnp.sin(phi)
-        )
-    return jnp.concatenate([fp, jnp.stack(fk)])
+        fp = fp - a[:, i]
+        fp = fp - b[:, i]
+    fk = (
+        -js * hdd
+        - w.m_shank * w.shank_com * w.thigh_len * (hdd * jnp.cos(k) + hd**2 * jnp.sin(k))
+        - w.m_shank * g * w.shank_com * jnp.sin(phi)
+    )
+    return jnp.concatenate([fp, fk])
+
+
+# the leg spheres in the order contact_forces computes them: knees [l, r], then feet [l, r]
+_SPHERE_IS_FOOT = np.array([False, False, True, True])
 
 
 def contact_forces(w: Walker, task: Task, q, v, hip):
     """Generalised contact and knee-limit forces, and the world-vertical contact force on
-    each foot [left, right]."""
+    each foot [left, right]. The four leg spheres are one (2, 4) computation; sums keep the
+    order knee_l, foot_l, knee_r, foot_r, hip, hip."""
     h, hd, _ = hip
     p = jnp.stack([q[0], PLATFORM_TOP + q[1]])
     pd = v[0:2]
+    k, kd = q[2:], v[2:]
+    phi, phid = h + k, hd + kd
+    knee = p[:, None] + w.thigh_len * _u(h)  # (2, legs)
+    knee_vel = pd[:, None] + w.thigh_len * hd * _n(h)
+    foot = knee + w.foot_offset * _u(phi)
+    centre = jnp.concatenate([knee, foot], axis=1)  # (2, 4)
+    pivot = jnp.concatenate([knee, knee], axis=1)
+    pivot_vel = jnp.concatenate([knee_vel, knee_vel], axis=1)
+    rate = jnp.concatenate([phid, phid])
+    mu_s = np.where(_SPHERE_IS_FOOT, w.mu_static_foot, w.mu_static_other)
+    f, x = hunt_crossley(w, task, centre, lambda pt: pivot_vel + rate * _perp(pt - pivot), mu_s)
+    torque = _cross(x - pivot, f)  # (4,)
+    fk = (limit_torque(w, k, kd) + torque[0:2]) + torque[2:4]
     fp = jnp.zeros(2)
-    fk, foot_fy = [], []
-    for i in range(2):
-        k, kd = q[2 + i], v[2 + i]
-        phi, phid = h[i] + k, hd[i] + kd
-        qk = limit_torque(w, k, kd)
-        knee = p + w.thigh_len * _u(h[i])
-        knee_vel = pd + w.thigh_len * hd[i] * _n(h[i])
-        vel_at = lambda x, knee=knee, knee_vel=knee_vel, phid=phid: knee_vel + phid * _perp(x - knee)
-        for centre, mu_s, is_foot in (
-            (knee, w.mu_static_other, False),
-            (knee + w.foot_offset * _u(phi), w.mu_static_foot, True),
-        ):
-            f, x = hunt_crossley(w, task, centre, vel_at, mu_s)
-            fp = fp + f
-            qk = qk + _cross(x - knee, f)
-            if is_foot:
-                foot_fy.append(f[1])
-        fk.append(qk)
-    for _ in range(2):  # hip spheres: both sit at the pelvis point in the plane
-        f, _x = hunt_crossley(w, task, p, lambda x: pd, w.mu_static_other)
-        fp = fp + f
-    return jnp.concatenate([fp, jnp.stack(fk)]), jnp.stack(foot_fy)
+    for j in (0, 2, 1, 3):
+        fp = fp + f[:, j]
+    fh, _x = hunt_crossley(w, task, p, lambda pt: pd, w.mu_static_other)  # both hip spheres sit at the pelvis point
+    fp = fp + fh
+    fp = fp + fh
+    return jnp.concatenate([fp, fk]), f[1, 2:4]
 
 
 def passive_forces(w: Walker, task: Task, q, v, hip):
