@@ -94,6 +94,30 @@ def test_sensor_noise_from_key(walker, sim_cfg):
     np.testing.assert_allclose(a.duration_err, clean.duration_err, rtol=0, atol=1e-12)  # rounding only
 
 
+def test_assembled_jacobian_matches_autodiff(walker, sim_cfg):
+    """linearise's closed-form Jacobian (contact law per sphere, assembled by hand) equals
+    forward-mode autodiff of the whole passive force, along a walk (feet in and out of
+    contact, both friction regimes) and at random states."""
+    task = tasks.get("level")
+    tr = jax.jit(lambda imp: rollout.simulate(walker, sim_cfg, task, imp))(fsic.TARGET)
+    qs = np.asarray(tr.q)
+    lin = jax.jit(lambda q, v, t: dynamics.linearise(walker, task, q, v, dynamics.hips(walker, task, t, 1.0)))
+    ref = jax.jit(lambda q, v, t: jax.jacfwd(
+        lambda vv: dynamics.passive_forces(walker, task, q, vv, dynamics.hips(walker, task, t, 1.0))[0])(v))
+    key = jax.random.PRNGKey(3)
+    in_contact = 0
+    for n in range(0, 2199, 23):
+        key, k1 = jax.random.split(key)
+        v = (qs[n + 1] - qs[n]) / 1e-3 + 0.3 * np.asarray(jax.random.normal(k1, (4,)))
+        m, f, jac, load = lin(qs[n], v, n * 1e-3)
+        want = ref(qs[n], v, n * 1e-3)
+        np.testing.assert_allclose(jac, want, rtol=1e-12, atol=1e-9 * float(np.abs(want).max()))
+        np.testing.assert_allclose(f, dynamics.passive_forces(walker, task, qs[n], v, dynamics.hips(walker, task, n * 1e-3, 1.0))[0],
+                                   rtol=1e-13, atol=1e-9)
+        in_contact += bool(np.any(np.asarray(load) > 0))
+    assert in_contact > 50  # the check ran with feet on the ground
+
+
 def test_mjx_terms_match_closed_form(walker):
     from hpcjax.sim import mjx_terms
 

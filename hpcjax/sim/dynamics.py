@@ -138,9 +138,11 @@ def _dot2(a, b):
     return a[0] * b[0] + a[1] * b[1]
 
 
-def hunt_crossley(w: Walker, task: Task, centre, velocity_at, mu_static):
+def hunt_crossley(w: Walker, task: Task, centre, velocity_at, mu_static, jacobian: bool = False):
     """Force on a sphere (world frame) and its contact point. velocity_at(x) is the body's
-    velocity at point x. centre is (2,) or (2, spheres), components first."""
+    velocity at point x. centre is (2,) or (2, spheres), components first. With jacobian=True
+    also the force's derivative with respect to the contact point's velocity, as its two
+    columns (d f / d vel_x, d f / d vel_y), each shaped like the force."""
     shape = (2,) + (1,) * (jnp.ndim(centre) - 1)
     n, tv, o = (a.reshape(shape) for a in ground(task))
     depth = w.radius - _dot2(n, centre - o)
@@ -148,13 +150,22 @@ def hunt_crossley(w: Walker, task: Task, centre, velocity_at, mu_static):
     vel = velocity_at(point)
     d = jnp.maximum(depth, 0.0)
     fh = (4.0 / 3.0) * w.hc_k * d * jnp.sqrt(w.radius * w.hc_k * d)
-    f = fh * (1.0 + 1.5 * w.hc_c * (-_dot2(n, vel)))
-    f = jnp.where((depth > 0.0) & (f > 0.0), f, 0.0)
-    vs = _dot2(tv, vel)
-    x = vs / w.v_transition
-    shape = w.mu_dynamic + 2.0 * (mu_static - w.mu_dynamic) / (1.0 + x * x)
-    mu = jnp.where(jnp.abs(x) < 1.0, x, jnp.sign(x)) * shape + w.mu_viscous * vs
-    return f * n - f * mu * tv, point
+
+    def law(vel):
+        f = fh * (1.0 + 1.5 * w.hc_c * (-_dot2(n, vel)))
+        f = jnp.where((depth > 0.0) & (f > 0.0), f, 0.0)
+        vs = _dot2(tv, vel)
+        x = vs / w.v_transition
+        shape = w.mu_dynamic + 2.0 * (mu_static - w.mu_dynamic) / (1.0 + x * x)
+        mu = jnp.where(jnp.abs(x) < 1.0, x, jnp.sign(x)) * shape + w.mu_viscous * vs
+        return f * n - f * mu * tv
+
+    if not jacobian:
+        return law(vel), point
+    ex = jnp.zeros_like(vel).at[0].set(1.0)
+    f, kx = jax.jvp(law, (vel,), (ex,))
+    ky = jax.jvp(law, (vel,), (1.0 - ex,))[1]
+    return f, point, (kx, ky)
 
 
 def limit_torque(w: Walker, q, qd):
@@ -199,10 +210,17 @@ def rigid_forces(w: Walker, q, v, hip):
 _SPHERE_IS_FOOT = np.array([False, False, True, True])
 
 
-def contact_forces(w: Walker, task: Task, q, v, hip):
+def contact_forces(w: Walker, task: Task, q, v, hip, jacobian: bool = False):
     """Generalised contact and knee-limit forces, and the world-vertical contact force on
-    each foot [left, right]. The four leg spheres are one (2, 4) computation; sums keep the
-    order knee_l, foot_l, knee_r, foot_r, hip, hip."""
+    each foot [left, right]; with jacobian=True also their (4, 4) velocity Jacobian. The four
+    leg spheres are one (2, 4) computation; sums keep the order knee_l, foot_l, knee_r,
+    foot_r, hip, hip.
+
+    The Jacobian is assembled from each sphere's 2x2 d f / d vel (forward mode on the contact
+    law alone): a sphere on leg i moves with vel = pelvis velocity + ... + knee_rate_i perp(r),
+    r from the knee to the contact point, so it adds K to the pelvis block, K perp(r) and
+    perp(r)^T K to the pelvis/knee_i cross terms and perp(r)^T K perp(r) to knee_i's diagonal.
+    Differentiating the whole force function instead cost more than half of a physics step."""
     h, hd, _ = hip
     p = jnp.stack([q[0], PLATFORM_TOP + q[1]])
     pd = v[0:2]
@@ -216,16 +234,58 @@ def contact_forces(w: Walker, task: Task, q, v, hip):
     pivot_vel = jnp.concatenate([knee_vel, knee_vel], axis=1)
     rate = jnp.concatenate([phid, phid])
     mu_s = np.where(_SPHERE_IS_FOOT, w.mu_static_foot, w.mu_static_other)
-    f, x = hunt_crossley(w, task, centre, lambda pt: pivot_vel + rate * _perp(pt - pivot), mu_s)
+    vel_at = lambda pt: pivot_vel + rate * _perp(pt - pivot)
+    hip_vel = lambda pt: pd
+    if jacobian:
+        f, x, (kx, ky) = hunt_crossley(w, task, centre, vel_at, mu_s, jacobian=True)
+        fh, _x, (hx, hy) = hunt_crossley(w, task, p, hip_vel, w.mu_static_other, jacobian=True)
+    else:
+        f, x = hunt_crossley(w, task, centre, vel_at, mu_s)
+        fh, _x = hunt_crossley(w, task, p, hip_vel, w.mu_static_other)  # both hip spheres sit at the pelvis point
     torque = _cross(x - pivot, f)  # (4,)
-    fk = (limit_torque(w, k, kd) + torque[0:2]) + torque[2:4]
+    limit = limit_torque(w, k, kd)
+    fk = (limit + torque[0:2]) + torque[2:4]
     fp = jnp.zeros(2)
     for j in (0, 2, 1, 3):
         fp = fp + f[:, j]
-    fh, _x = hunt_crossley(w, task, p, lambda pt: pd, w.mu_static_other)  # both hip spheres sit at the pelvis point
     fp = fp + fh
     fp = fp + fh
-    return jnp.concatenate([fp, fk]), f[1, 2:4]
+    forces = jnp.concatenate([fp, fk])
+    if not jacobian:
+        return forces, f[1, 2:4]
+    lever = _perp(x - pivot)  # (2, 4)
+    k_lever = kx * lever[0] + ky * lever[1]  # K perp(r), (2, 4)
+    lever_k = jnp.stack([_dot2(lever, kx), _dot2(lever, ky)])  # perp(r)^T K, (2, 4)
+    lever_k_lever = _dot2(lever, k_lever)  # (4,)
+    damping = jax.jvp(lambda qd: limit_torque(w, k, qd), (kd,), (jnp.ones_like(kd),))[1]
+    cols = (kx, ky)
+    pelvis = [[sum(cols[b][a, j] for j in range(4)) + 2.0 * (hx, hy)[b][a] for b in range(2)] for a in range(2)]
+    cross_pk = [[k_lever[a, i] + k_lever[a, i + 2] for i in range(2)] for a in range(2)]
+    cross_kp = [[lever_k[b, i] + lever_k[b, i + 2] for b in range(2)] for i in range(2)]
+    diag = [lever_k_lever[i] + lever_k_lever[i + 2] + damping[i] for i in range(2)]
+    z = jnp.zeros_like(diag[0])
+    jac = jnp.stack([
+        jnp.stack([pelvis[0][0], pelvis[0][1], cross_pk[0][0], cross_pk[0][1]]),
+        jnp.stack([pelvis[1][0], pelvis[1][1], cross_pk[1][0], cross_pk[1][1]]),
+        jnp.stack([cross_kp[0][0], cross_kp[0][1], diag[0], z]),
+        jnp.stack([cross_kp[1][0], cross_kp[1][1], z, diag[1]]),
+    ])
+    return forces, f[1, 2:4], jac
+
+
+def rigid_velocity_jacobian(w: Walker, q, v, hip):
+    """d rigid_forces / d v: only the pelvis rows depend on the knee rates, through the
+    shank's centripetal term m_s c_s (hip_rate + knee_rate)^2 u(phi)."""
+    h, hd, _ = hip
+    phi, phid = h + q[2:], hd + v[2:]
+    col = 2.0 * w.m_shank * w.shank_com * phid * _u(phi)  # (2 components, 2 legs)
+    z = jnp.zeros_like(phid[0])
+    return jnp.stack([
+        jnp.stack([z, z, col[0, 0], col[0, 1]]),
+        jnp.stack([z, z, col[1, 0], col[1, 1]]),
+        jnp.stack([z, z, z, z]),
+        jnp.stack([z, z, z, z]),
+    ])
 
 
 def passive_forces(w: Walker, task: Task, q, v, hip):
@@ -259,9 +319,10 @@ def linearise(w: Walker, task: Task, q, v, hip, terms=None):
     """Mass matrix, passive force, its velocity Jacobian and the feet's vertical contact forces
     at one state with the hips at `hip` (from `hips`). `terms(q, v, hip) -> (M, F, foot_fy)`
     swaps in another source of the rigid-body terms (the MJX one)."""
-    if terms is None:
-        mass = mass_matrix(w, q, hip)
-        force = lambda vv: passive_forces(w, task, q, vv, hip)
+    if terms is None:  # closed form: the Jacobian assembled from the contact law's (see contact_forces)
+        fc, foot_fy, jc = contact_forces(w, task, q, v, hip, jacobian=True)
+        return (mass_matrix(w, q, hip), rigid_forces(w, q, v, hip) + fc,
+                jc + rigid_velocity_jacobian(w, q, v, hip), foot_fy)
     else:
         mass = terms(q, v, hip)[0]
         force = lambda vv: terms(q, vv, hip)[1:]
