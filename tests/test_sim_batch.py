@@ -112,6 +112,10 @@ def test_assembled_jacobian_matches_autodiff(walker, sim_cfg):
         m, f, jac, load = lin(qs[n], v, n * 1e-3)
         want = ref(qs[n], v, n * 1e-3)
         np.testing.assert_allclose(jac, want, rtol=1e-12, atol=1e-9 * float(np.abs(want).max()))
+        # dynamics.solve relies on the knees not coupling
+        assert jac[2, 3] == jac[3, 2] == m[2, 3] == m[3, 2] == 0.0
+        a = np.asarray(m) - 0.5e-3 * np.asarray(jac)
+        np.testing.assert_allclose(dynamics.solve(a, f), np.linalg.solve(a, np.asarray(f)), rtol=1e-11, atol=1e-12)
         np.testing.assert_allclose(f, dynamics.passive_forces(walker, task, qs[n], v, dynamics.hips(walker, task, n * 1e-3, 1.0))[0],
                                    rtol=1e-13, atol=1e-9)
         in_contact += bool(np.any(np.asarray(load) > 0))

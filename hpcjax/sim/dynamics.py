@@ -295,24 +295,21 @@ def passive_forces(w: Walker, task: Task, q, v, hip):
 
 
 def solve(a, b):
-    """Gaussian elimination for one small dense system, unrolled (no LAPACK call per element)."""
-    n = b.shape[0]
-    a = [[a[i, j] for j in range(n)] for i in range(n)]
-    b = [b[i] for i in range(n)]
-    for k in range(n):
-        inv = 1.0 / a[k][k]
-        for i in range(k + 1, n):
-            f = a[i][k] * inv
-            for j in range(k + 1, n):
-                a[i][j] = a[i][j] - f * a[k][j]
-            b[i] = b[i] - f * b[k]
-    x = [None] * n
-    for i in reversed(range(n)):
-        s = b[i]
-        for j in range(i + 1, n):
-            s = s - a[i][j] * x[j]
-        x[i] = s / a[i][i]
-    return jnp.stack(x)
+    """x with a x = b for the walker's 4x4 systems, whose knee rows do not couple (a[2, 3] =
+    a[3, 2] = 0: M has no knee-knee term and neither leg's forces depend on the other knee's
+    rate): the knees are eliminated first (a 2x2 Schur complement on the pelvis), with three
+    divisions instead of the eight of a general elimination, each of which is its own kernel
+    on XLA CPU. The structure is asserted by the tests, not checked here."""
+    inv_a = 1.0 / jnp.stack([a[2, 2], a[3, 3]])
+    c, d = a[0:2, 2:4], a[2:4, 0:2]
+    ci = c * inv_a  # C diag(1/a), (2, 2)
+    s = a[0:2, 0:2] - (ci[:, 0:1] * d[0] + ci[:, 1:2] * d[1])
+    y = b[0:2] - (ci[:, 0] * b[2] + ci[:, 1] * b[3])
+    inv_det = 1.0 / (s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0])
+    x0 = (s[1, 1] * y[0] - s[0, 1] * y[1]) * inv_det
+    x1 = (s[0, 0] * y[1] - s[1, 0] * y[0]) * inv_det
+    xk = (b[2:4] - (d[:, 0] * x0 + d[:, 1] * x1)) * inv_a
+    return jnp.concatenate([jnp.stack([x0, x1]), xk])
 
 
 def linearise(w: Walker, task: Task, q, v, hip, terms=None):
