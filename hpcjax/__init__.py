@@ -44,6 +44,31 @@ def configure(x64: bool = True, cache: bool | str = True) -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+HOST_DEVICES_FLAG = "--xla_force_host_platform_device_count"
+
+
+def use_host_devices(n: int | None = None) -> int:
+    """Split the CPU into n JAX host devices (default: HPCJAX_HOST_DEVICES, else one per core)
+    so that the trial axis is sharded over the cores, one program per core: on the 2-core
+    development machine the learning loop runs about 1.7x faster than on one device that XLA
+    parallelises by itself (README, Learning throughput). It only works before JAX creates its
+    CPU backend, and a device count already in XLA_FLAGS wins. The `hpcjax` command calls it
+    first; a library user may too. Returns the count it set, 0 when it left XLA_FLAGS alone."""
+    flags = _os.environ.get("XLA_FLAGS", "")
+    if HOST_DEVICES_FLAG in flags:
+        return 0
+    if n is None:
+        env = _os.environ.get("HPCJAX_HOST_DEVICES", "").strip()
+        try:
+            n = int(env) if env else (_os.cpu_count() or 1)
+        except ValueError:
+            raise ValueError(f"HPCJAX_HOST_DEVICES={env!r}: expected a positive integer") from None
+    if n < 1:
+        raise ValueError(f"host devices must be >= 1, got {n}")
+    _os.environ["XLA_FLAGS"] = f"{flags} {HOST_DEVICES_FLAG}={n}".strip()
+    return n
+
+
 def load(folder):
     """A finished (or unfinished) train run, sweep or reproduce folder as tidy pandas
     DataFrames: see hpcjax.report.tables.load."""

@@ -196,6 +196,11 @@ def main(argv=None) -> int:
 
     import hpcjax
 
+    try:
+        hpcjax.use_host_devices()  # one JAX device per core, before JAX starts (HPCJAX_HOST_DEVICES overrides)
+    except ValueError as e:
+        print(f"hpcjax: error: {e}", file=sys.stderr, flush=True)
+        return 2
     hpcjax.configure()  # float64 and the compilation cache before any config exists (`import hpcjax` sets neither)
     argv = _join_signed(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()

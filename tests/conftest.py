@@ -2,6 +2,9 @@ import os
 import sys
 
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=true")
+# the `hpcjax` command splits the CPU into one device per core by default; the tests' subprocess
+# runs keep one device unless a test asks for more (tests/test_environment.py checks the default)
+os.environ.setdefault("HPCJAX_HOST_DEVICES", "1")
 sys.path.insert(0, os.path.dirname(__file__))
 
 import jax  # noqa: E402

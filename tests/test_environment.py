@@ -111,3 +111,38 @@ def test_simulate_mjx_backend_gives_the_default_features(capsys):
             np.testing.assert_allclose(np.asarray(fm[k], float), np.asarray(fa[k], float), rtol=0, atol=1e-8, err_msg=k)
         else:
             assert fm[k] == fa[k], k
+
+
+def _env_without_devices(**extra):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "HPCJAX_HOST_DEVICES"}
+    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split() if "host_platform_device_count" not in f)
+    env["JAX_PLATFORMS"] = "cpu"
+    env.update(extra)
+    return env
+
+
+def test_command_uses_one_host_device_per_core():
+    """`hpcjax` splits the CPU into os.cpu_count() JAX devices before JAX starts, unless
+    HPCJAX_HOST_DEVICES or XLA_FLAGS already say how many."""
+    import os
+
+    code = ("import hpcjax, os; n = hpcjax.use_host_devices(); import jax; "
+            "print(n, jax.local_device_count(), os.cpu_count())")
+    out = subprocess.run([sys.executable, "-c", code], env=_env_without_devices(), capture_output=True, text=True, check=True)
+    n, count, cores = map(int, out.stdout.split())
+    assert n == count == cores == os.cpu_count()
+    out = subprocess.run([sys.executable, "-c", code], env=_env_without_devices(HPCJAX_HOST_DEVICES="1"),
+                         capture_output=True, text=True, check=True)
+    assert out.stdout.split()[:2] == ["1", "1"]
+    env = _env_without_devices(HPCJAX_HOST_DEVICES="3")
+    env["XLA_FLAGS"] = (env["XLA_FLAGS"] + " --xla_force_host_platform_device_count=2").strip()
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split()[:2] == ["0", "2"]  # the flag already there wins
+
+
+def test_bad_host_device_count_is_a_clear_error():
+    p = subprocess.run([sys.executable, "-m", "hpcjax", "simulate", "--json"], env=_env_without_devices(HPCJAX_HOST_DEVICES="two"),
+                       capture_output=True, text=True)
+    assert p.returncode == 2 and "HPCJAX_HOST_DEVICES='two'" in p.stderr and "Traceback" not in p.stderr
