@@ -44,22 +44,33 @@ def next_phase(rules: Rules, s: KneeState, q, qd, own_load, other_load) -> KneeS
     u = 0.5 * (s.rate_avg + qd)
     # the average is updated after the check: the rule reads the average up to the last tick
     settled = (qd >= rules.rate) & (s.rate_avg >= rules.rate)
-    go = jnp.stack(
-        [
+    go = _by_phase(
+        s.phase,
+        (
             (q < rules.stf_angle) & settled & (other_load == 0.0),  # STF -> STE
             other_load > rules.load,  # STE -> SWF: the other leg took the weight
             (q < rules.swf_angle) & settled,  # SWF -> SWE
             own_load > rules.load,  # SWE -> STF: heel strike
-        ]
-    )[s.phase]
+        ),
+    )
     phase = jnp.where(go, (s.phase + 1) % 4, s.phase).astype(jnp.int32)
     return KneeState(phase=phase, rate_avg=u)
 
 
+def _by_phase(phase, values):
+    """values[phase] for a tuple of 4 per-phase values, as selects (elementwise, so it fuses
+    with the arithmetic around it; an indexed gather is its own kernel on XLA CPU)."""
+    out = values[3]
+    for k in (2, 1, 0):
+        out = jnp.where(phase == k, values[k], out)
+    return out
+
+
 def command(impedance, phase, q, qd):
     """c = K (q - theta_e) + B qd with the active phase's (K, B, theta_e); impedance is (12,)."""
-    kbt = jnp.reshape(impedance, (4, 3))[phase]
-    return kbt[0] * (q - kbt[2]) + kbt[1] * qd
+    kbt = jnp.reshape(impedance, (4, 3))
+    k, b, te = (_by_phase(phase, tuple(kbt[p, j] for p in range(4))) for j in range(3))
+    return k * (q - te) + b * qd
 
 
 def validate_impedance(values, name: str = "impedance") -> np.ndarray:
