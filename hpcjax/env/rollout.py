@@ -55,6 +55,10 @@ class Trace:
     phase: jnp.ndarray  # (N, 2) int32 [left, right]
     hip: jnp.ndarray  # (N, 2) [left, right]
     foot_load: jnp.ndarray  # (N, 2) vertical foot contact force [left, right]
+    # (N, 2) foot x relative to the pelvis [left, right] (`foot_x`), computed in the loop so that
+    # XLA keeps it in memory: computed from q and hip inside the features program, its sines
+    # were fused into, and recomputed by, each of the step rule's many reads of it
+    foot: jnp.ndarray | None = None
 
 
 @struct.dataclass
@@ -143,19 +147,22 @@ def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0)
         for s in range(1, cfg.substeps):
             m2, f2, j2, _ = dynamics.linearise(w, task, q1, v1, hip(s), terms)
             q1, v1 = dynamics.advance(q1, v1, m2, f2, j2, torque, h, theta)
-        return (q1, v1, knees), (q, knees.phase, load)
+        foot = 0.5 * (jnp.sin(hip(0)[0]) + jnp.sin(hip(0)[0] + q[2:]))  # foot_x at this tick
+        return (q1, v1, knees), (q, knees.phase, load, foot)
 
     ns = jnp.arange(cfg.ticks)
     t = ns * cfg.tick
     paths = dynamics.hip_path(w, task, t[:, None] + h * jnp.arange(cfg.substeps))  # (ticks, substeps, 3, 2)
     q0, v0 = dynamics.initial_state(w, task)
-    _, (qs, phases, loads) = jax.lax.scan(tick, (q0, v0, knees0), paths)
+    _, (qs, phases, loads, feet) = jax.lax.scan(tick, (q0, v0, knees0), paths)
     hip = dynamics.scale_hips(w, task, paths[:, 0], amp)[0]
-    return Trace(t=t, q=qs, phase=phases, hip=hip, foot_load=loads)
+    return Trace(t=t, q=qs, phase=phases, hip=hip, foot_load=loads, foot=feet)
 
 
 def foot_x(trace: Trace):
-    """(N, 2) foot x relative to the pelvis [left, right]."""
+    """(N, 2) foot x relative to the pelvis [left, right], per tick."""
+    if trace.foot is not None:
+        return trace.foot
     hip, knee = trace.hip, trace.q[:, 2:]
     return 0.5 * (jnp.sin(hip) + jnp.sin(hip + knee))
 
@@ -169,9 +176,8 @@ def gait_features(cfg: SimConfig, trace: Trace, key=None, min_phase: float = fea
     ts = jnp.linspace(0.0, cfg.duration, n)
     sample = lambda x: jnp.interp(ts, trace.t, x)
     knee_l, knee_r = sample(trace.q[:, 2]), sample(trace.q[:, 3])
-    hip_l, hip_r = sample(trace.hip[:, 0]), sample(trace.hip[:, 1])
-    foot = lambda hip, knee: 0.5 * (jnp.sin(hip) + jnp.sin(hip + knee))
-    step_l, step_r, step_ok = features.step_lengths(foot(hip_l, knee_l), foot(hip_r, knee_r))
+    feet = foot_x(trace)
+    step_l, step_r, step_ok = features.step_lengths(sample(feet[:, 0]), sample(feet[:, 1]))
     tr_r, len_r = features.transition_list(trace.phase[:, 1], cfg.tick)
     tr_l, len_l = features.transition_list(trace.phase[:, 0], cfg.tick)
     pros = features.knee_features(knee_r, tr_r, len_r, cfg.duration, "prosthetic", min_phase)
