@@ -98,6 +98,7 @@ def test_mjx_terms_match_closed_form(walker):
     from hpcjax.sim import mjx_terms
 
     mx = mjx_terms.mjx.put_model(model.load_mujoco())
+    fast = jax.jit(mjx_terms.specialised(mx))
     key = jax.random.PRNGKey(0)
     for i in range(4):
         k1, k2, key = jax.random.split(key, 3)
@@ -107,6 +108,13 @@ def test_mjx_terms_match_closed_form(walker):
         m1, f1 = mjx_terms.rigid_terms(mx, q, v, hip)
         np.testing.assert_allclose(m1, dynamics.mass_matrix(walker, q, hip), atol=1e-12)
         np.testing.assert_allclose(f1, dynamics.rigid_forces(walker, q, v, hip), atol=1e-10)
+        # the scalarised program the backend runs: the same function, and the same dF/dv
+        m2, f2 = fast(q, v, hip)
+        np.testing.assert_allclose(m2, m1, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(f2, f1, rtol=0, atol=1e-12)
+        j_mjx = jax.jacfwd(lambda vv: fast(q, vv, hip)[1])(v)
+        j_closed = jax.jacfwd(lambda vv: dynamics.rigid_forces(walker, q, vv, hip))(v)
+        np.testing.assert_allclose(j_mjx, j_closed, rtol=0, atol=1e-12)
 
 
 def test_mjx_backend_rollout_agrees(walker):
@@ -119,6 +127,32 @@ def test_mjx_backend_rollout_agrees(walker):
     # a tracer from the first trace
     tb = jax.jit(jax.vmap(lambda i: rollout.simulate(walker, cfg_m, tasks.get("level"), i)))(np.stack([fsic.TARGET] * 2))
     np.testing.assert_allclose(np.asarray(tb.q[1]), np.asarray(ta.q), atol=1e-9)
+
+
+_TWO_BATCHES = """
+import jax, numpy as np
+import hpcjax
+hpcjax.configure()
+from hpcjax.control import fsic
+from hpcjax.env import rollout
+from hpcjax.sim import model, tasks
+cfg = rollout.SimConfig(duration=0.05, backend="mjx")
+# model.load, mjx_terms' import and its device model all first happen inside the first trace
+f = lambda i: rollout.evaluate(model.load(), cfg, tasks.get("level"), i)
+for b in (1, 2):
+    g = jax.jit(jax.vmap(f))(np.stack([fsic.TARGET] * b))
+    assert np.asarray(g.finite).all(), b
+print("ok")
+"""
+
+
+def test_mjx_two_batch_sizes_in_one_process_leak_no_tracer(tmp_path):
+    """Issue 14: a second batch size compiled in the same process with backend mjx raised
+    UnexpectedTracerError (an object made while tracing the first program and cached). A fresh
+    process, so that nothing is imported or cached before the first trace."""
+    out = subprocess.run([sys.executable, "-c", _TWO_BATCHES], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().endswith("ok")
 
 
 def test_hip_spline_matches_opensim(walker):

@@ -244,15 +244,16 @@ def solve(a, b):
 def linearise(w: Walker, task: Task, q, v, hip, terms=None):
     """Mass matrix, passive force, its velocity Jacobian and the feet's vertical contact forces
     at one state with the hips at `hip` (from `hips`). `terms(q, v, hip) -> (M, F, foot_fy)`
-    swaps in another source of the rigid-body terms (the MJX one)."""
+    swaps in another source of the rigid-body terms (the MJX one), called once: M comes out of
+    the same linearisation as F (its tangent is zero)."""
     if terms is None:
         mass = mass_matrix(w, q, hip)
         force = lambda vv: passive_forces(w, task, q, vv, hip)
-    else:
-        mass = terms(q, v, hip)[0]
-        force = lambda vv: terms(q, vv, hip)[1:]
-    (f, foot_fy), jv = jax.linearize(force, v)
-    jac = jax.vmap(lambda e: jv(e)[0], out_axes=1)(jnp.eye(4))
+        (f, foot_fy), jv = jax.linearize(force, v)
+        jac = jax.vmap(lambda e: jv(e)[0], out_axes=1)(jnp.eye(4))
+        return mass, f, jac, foot_fy
+    (mass, f, foot_fy), jv = jax.linearize(lambda vv: terms(q, vv, hip), v)
+    jac = jax.vmap(lambda e: jv(e)[1], out_axes=1)(jnp.eye(4))
     return mass, f, jac, foot_fy
 
 

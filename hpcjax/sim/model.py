@@ -10,6 +10,7 @@ import functools
 import math
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -78,8 +79,6 @@ def load_mujoco(path: str | None = None) -> mujoco.MjModel:
 def load(path: str | None = None) -> Walker:
     """The walker of models/walker.xml (or `path`). Refused while JAX computes in float32:
     the simulator's fidelity needs float64 (call hpcjax.configure() or hpcjax.enable_x64())."""
-    import jax
-
     if not jax.config.jax_enable_x64:
         raise RuntimeError("hpcjax needs float64: call hpcjax.configure() (or hpcjax.enable_x64()) before "
                            "building the walker; `import hpcjax` changes no JAX setting by itself")
@@ -88,6 +87,13 @@ def load(path: str | None = None) -> Walker:
 
 @functools.lru_cache(maxsize=4)
 def _load(path: str | None = None) -> Walker:
+    # cached for the process: its arrays must be concrete even when the first call comes from
+    # inside a trace (jit, vmap, scan), or a later program would find the first one's tracers
+    with jax.ensure_compile_time_eval():
+        return _build(path)
+
+
+def _build(path: str | None) -> Walker:
     m = load_mujoco(path)
     bid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)
     gid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)
