@@ -111,7 +111,9 @@ def _reproduce(args) -> int:
     cfg_path = Path(args.config) if args.config else EXPERIMENTS / (QUICK if args.quick else FULL)
     if not args.config and not cfg_path.is_file():
         raise ValueError(f"{cfg_path} not found beside the package; pass --config PROTOCOL.toml")
-    spec = specs.for_protocol(cfg_path, overrides=specs.parse_set(args.set))
+    from hpcjax.cli_train import config_overrides
+
+    spec = specs.for_protocol(cfg_path, overrides=config_overrides(args))
     out = Path(args.out) if args.out else Path("runs") / ("reproduce_quick" if args.quick else "reproduce")
     print(f"reproduce: protocol {cfg_path}, {len(spec.groups)} studies, writing {out}", flush=True)
 

@@ -18,7 +18,9 @@ def _sweep(args) -> int:
     from hpcjax.run import results
     from hpcjax.run import spec as specs
 
-    spec = specs.for_sweep(args.config, overrides=specs.parse_set(args.set))  # every check, nothing compiled yet
+    from hpcjax.cli_train import config_overrides
+
+    spec = specs.for_sweep(args.config, overrides=config_overrides(args))  # every check, nothing compiled yet
     if args.devices_per_process is not None and args.devices_per_process < 1:
         raise ValueError("--devices-per-process must be >= 1")
     trials = spec.trials()
@@ -69,6 +71,9 @@ def add_commands(sub) -> None:
     s.add_argument("--config", required=True, help="the sweep's TOML file (see experiments/sweep_example.toml)")
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one value of the sweep's base config, e.g. --set learn.gamma=0.95 (repeatable)")
+    from hpcjax.cli_train import add_sim_args
+
+    add_sim_args(s)
     s.add_argument("--out", required=True)
     s.add_argument("--resume", action="store_true", help="continue a killed sweep from its checkpoints")
     s.add_argument("--dry-run", action="store_true", help="check the sweep file and print its plan; run nothing")

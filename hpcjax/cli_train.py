@@ -5,11 +5,40 @@ import argparse
 import math
 from pathlib import Path
 
+# shorthand flags of the learning commands: `--backend X` is `--set sim.backend=X`, and so on;
+# the values are checked where every config value is (hpcjax.run.spec.RANGES)
+SIM_FLAGS = {
+    "--backend": ("sim.backend", "{analytic,mjx}", "simulator rigid-body terms: closed form or MuJoCo MJX"),
+    "--integrator": ("sim.integrator", "{trapezoid,euler}", "physics step: linearly implicit trapezoid or Euler"),
+}
+
+
+def add_sim_args(p) -> None:
+    """--backend and --integrator: overrides of the config file's sim.backend, sim.integrator."""
+    for flag, (key, metavar, text) in SIM_FLAGS.items():
+        p.add_argument(flag, default=None, metavar=metavar, help=f"{text}; short for --set {key}=VALUE (unset: the config's value)")
+
+
 def add_config_args(p, config_help: str) -> None:
-    """--config FILE and --set KEY=VALUE: the config words every learning command shares."""
+    """--config FILE, --set KEY=VALUE and the --set shorthands (`add_sim_args`): the config
+    words every learning command shares."""
     p.add_argument("--config", default=None, help=config_help)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one config value over the config, e.g. --set learn.lr_robot=0.001 (repeatable)")
+    add_sim_args(p)
+
+
+def config_overrides(args) -> dict:
+    """{dotted key: value} of --set and its shorthands (--backend X adds the item sim.backend=X;
+    the same key twice is refused by spec.parse_set)."""
+    from hpcjax.run import spec as specs
+
+    items = list(getattr(args, "set", None) or [])
+    for flag, (key, _, _) in SIM_FLAGS.items():
+        value = getattr(args, flag.lstrip("-").replace("-", "_"), None)
+        if value is not None:
+            items.append(f"{key}={value}")
+    return specs.parse_set(items)
 
 
 def _train(args) -> int:
@@ -20,7 +49,7 @@ def _train(args) -> int:
     spec = specs.for_train(algo=args.algo, task=args.task, impedances=args.impedances, rows=args.rows,
                            seeds=args.seeds, seed0=args.seed0, steps=args.steps, chunk=args.chunk,
                            checkpoint_every=args.checkpoint_every, eval_steps=args.eval_steps,
-                           protocol=args.protocol, config=args.config, overrides=specs.parse_set(args.set))
+                           protocol=args.protocol, config=args.config, overrides=config_overrides(args))
     outcome = run.execute(spec, args.out, resume=args.resume, progress=not args.quiet)
     if outcome["skipped"]:
         print(f"{args.out}: run already finished; results left as they are")

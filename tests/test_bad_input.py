@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hpcjax import cli
+from hpcjax import cli, cli_train
 from hpcjax.io import flatten
 from hpcjax.run import spec as specs
 from hpcjax.run.store import config_dict
@@ -295,6 +295,36 @@ def test_sweep_values_out_of_range_are_refused(tmp_path, capsys, over, names):
 def test_train_flags_are_checked(tmp_path, capsys, flag, value, names):
     out = tmp_path / "run"
     refused(capsys, with_flag(train(out), flag, value), *names, folder=out)
+
+
+@pytest.mark.parametrize("flag, value, key", [
+    ("--backend", "gpu", "sim.backend"),
+    ("--integrator", "rk4", "sim.integrator"),
+])
+def test_sim_flags_of_the_learning_commands_are_checked(tmp_path, capsys, flag, value, key):
+    """--backend/--integrator are --set sim.backend=/sim.integrator= in short: an unknown value
+    is refused by the same check, naming the key and the value, by train, sweep and reproduce."""
+    out = tmp_path / "out"
+    refused(capsys, train(out, flag, value), key, repr(value), folder=out)
+    refused(capsys, ["sweep", "--config", _sweep_file(tmp_path), "--out", out, flag, value], key, repr(value), folder=out)
+    refused(capsys, ["reproduce", "--quick", "--out", out, flag, value], key, repr(value), folder=out)
+    refused(capsys, train(out, flag, value.upper(), "--set", f"{key}={value}"), key, "given twice", folder=out)
+
+
+def test_sim_flags_override_the_config_file(tmp_path):
+    """--backend mjx over a config file's sim.backend = "analytic" (as --set would), and
+    --integrator euler: both reach the run's SimConfig (its config.json) and the trial runs."""
+    cfg = _config(tmp_path, {"sim": {"backend": "analytic"}})
+    args = cli.build_parser().parse_args([str(a) for a in train(tmp_path / "x", "--backend", "mjx", "--integrator", "euler")])
+    spec = specs.for_train(algo="cmarl", task="level", impedances=str(QUICK), rows="0:1", seeds=1, seed0=0, steps=4,
+                           chunk=2, checkpoint_every=1, eval_steps=2, protocol="authors", config=str(cfg),
+                           overrides=cli_train.config_overrides(args))
+    assert (spec.cfg.sim.backend, spec.cfg.sim.integrator, spec.cfg.sim.substeps) == ("mjx", "euler", 1)
+    out = tmp_path / "run"
+    assert run_cli(train(out, "--config", cfg, "--backend", "mjx", "--set", "sim.substeps=2", "--integrator", "euler")) == 0
+    saved = flatten(json.loads((out / "config.json").read_text()))
+    got = {k.split(".")[-1]: v for k, v in saved.items() if k.endswith(("sim.backend", "sim.integrator", "sim.substeps"))}
+    assert got == {"backend": "mjx", "integrator": "euler", "substeps": 2}, saved.keys()
 
 
 @pytest.mark.parametrize("argv, names", [
