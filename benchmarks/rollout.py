@@ -2,6 +2,7 @@
 otherwise write (C MuJoCo + NumPy FS-IC, one process per core; benchmarks/mujoco_peer.py).
 
     python3 benchmarks/rollout.py [--json] [--batches 1,16,64,256,1024] [--repeats N] [--peer-evals N]
+                                  [--backends analytic,mjx] [--mjx-batches 1,16,64] [--png PATH]
 
 Measured, in this order and never concurrently:
   1. JAX on the default device, per batch size B: `compile_s` (trace + lower + XLA compile,
@@ -19,6 +20,20 @@ Measured, in this order and never concurrently:
 Impedances: fsic.TARGET perturbed uniformly by +-5 % (fixed seed), the same rows for all.
 `ratio_vs_peer` = best JAX evals/s (any batch size, 1 or 2 devices) / peer evals/s.
 `peak_rss_mb` is the peak resident memory of the main (single-device JAX) process.
+
+Backends (`--backends`, default both): steps 1 and 2 run for each simulator backend, the
+closed form ("analytic", at --batches) and MuJoCo MJX ("mjx", at --mjx-batches, default
+--batches), in that order, same integrator and substeps. The top-level keys above are the
+analytic backend's (the first one listed if analytic is left out); every backend also has its
+own object, e.g. "mjx": {"evals_per_s", "compile_s", "first_call_s", "best_call_s",
+"valid_frac", "evals_per_s_2dev", "compile_s_2dev"} (keys: batch sizes as strings).
+`mjx_vs_analytic` = best MJX evals/s (1 device) / analytic evals/s at that same batch size;
+`mjx_vs_analytic_by_batch` the same ratio at every batch size both were measured at.
+
+Figure (`--png PATH`; without --json it defaults to benchmarks/rollout_scaling.png, with
+--json none is written unless asked for): evals/s against batch size (log-log), one line per
+backend x device count (1 device, 2 host devices), the peer's evals/s as a horizontal line,
+the CPU and date in the title; drawn only from this run's JSON object (`plot(res, path)`).
 """
 from __future__ import annotations
 
@@ -86,7 +101,7 @@ def _describe(dev) -> str:
 # ----------------------------------------------------------------------------- JAX
 
 
-def jax_bench(batches, repeats: int, devices: int = 1) -> dict:
+def jax_bench(batches, repeats: int, devices: int = 1, backend: str = "analytic") -> dict:
     """Compile time, first-call time and steady-state evals/s per batch size."""
     import jax
     import numpy as np
@@ -98,7 +113,7 @@ def jax_bench(batches, repeats: int, devices: int = 1) -> dict:
     from hpcjax.sim import model, tasks
 
     w = model.load()
-    cfg = rollout.SimConfig()
+    cfg = rollout.SimConfig(backend=backend)
     task = tasks.get("level")
     imps = impedances(max(batches))
 
@@ -140,6 +155,7 @@ def jax_bench(batches, repeats: int, devices: int = 1) -> dict:
     out["device"] = device
     out["peak_rss_mb"] = peak_rss_mb(hwm=devices > 1)
     out["jax_version"] = jax.__version__
+    out["backend"] = backend
     out["substeps"] = cfg.substeps
     out["integrator"] = cfg.integrator
     out["tick_s"] = cfg.tick
@@ -147,13 +163,15 @@ def jax_bench(batches, repeats: int, devices: int = 1) -> dict:
     return out
 
 
-def jax_bench_2dev(batches, repeats: int, cache: bool, timeout: float = 1800.0) -> dict:
-    """Run `jax_bench(devices=2)` in a child process that sees 2 host devices."""
+def jax_bench_2dev(plan: dict, repeats: int, cache: bool, timeout: float = 1800.0) -> dict:
+    """Run `jax_bench(devices=2)` for each backend of `plan` ({backend: batches}) in one child
+    process that sees 2 host devices: {backend: result}."""
     env = dict(os.environ)
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
     env["JAX_PLATFORMS"] = "cpu"
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--devices", "2", "--json",
-           "--batches", ",".join(map(str, batches)), "--repeats", str(repeats)]
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--devices", "2", "--json", "--repeats", str(repeats),
+           "--backends", ",".join(plan), "--batches", ",".join(map(str, plan.get("analytic", [1]))),
+           "--mjx-batches", ",".join(map(str, plan.get("mjx", [1])))]
     if cache:
         cmd.append("--cache")
     p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
@@ -207,6 +225,17 @@ def table(res: dict) -> str:
         e2 = f"{two[k]:13.1f}" if k in two else f"{'-':>13}"
         cc = f"{c2[k]:15.2f}" if k in c2 else f"{'-':>15}"
         lines.append(f"{k:>6} {res['compile_s'][k]:10.2f} {res['first_call_s'][k]:11.2f} {res['evals_per_s'][k]:10.1f} {e2} {cc}")
+    for name in res["backends"]:
+        if name == res["backend"]:
+            continue
+        b = res[name]
+        lines += ["", f"backend {name}:", f"{'batch':>6} {'compile s':>10} {'evals/s':>10} {'evals/s 2dev':>13} {'vs analytic':>12}"]
+        for k in b["evals_per_s"]:
+            e2 = f"{b['evals_per_s_2dev'][k]:13.1f}" if k in b.get("evals_per_s_2dev", {}) else f"{'-':>13}"
+            r = res.get("mjx_vs_analytic_by_batch", {}).get(k)
+            lines.append(f"{k:>6} {b['compile_s'][k]:10.2f} {b['evals_per_s'][k]:10.1f} {e2} {r if r is None else f'{r:12.3f}'}")
+    if res.get("mjx_vs_analytic") is not None:
+        lines.append(f"best MJX / analytic at the same batch size: {res['mjx_vs_analytic']:.3f}")
     p = res["peer"]
     lines += [
         "",
@@ -217,6 +246,47 @@ def table(res: dict) -> str:
         f"peak RSS: {res['peak_rss_mb']:.0f} MB (1 device), {res.get('peak_rss_mb_2dev', float('nan')):.0f} MB (2-device child)",
     ]
     return "\n".join(lines)
+
+
+def plot(res: dict, path) -> Path:
+    """The scaling figure from one run's JSON object `res` (see the module docstring)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    colours = {"analytic": "tab:blue", "mjx": "tab:orange"}
+    for name in res["backends"]:
+        b = res[name]
+        for key, style, label in (("evals_per_s", "-o", "1 device"), ("evals_per_s_2dev", "--s", "2 host devices")):
+            pts = sorted((int(k), v) for k, v in b.get(key, {}).items())
+            if pts:
+                ax.plot([x for x, _ in pts], [y for _, y in pts], style, color=colours.get(name), label=f"{name}, {label}")
+    ax.axhline(res["peer_evals_per_s"], color="k", lw=1, ls=":",
+               label=f"MuJoCo peer, {res['peer']['workers']} processes ({res['peer_evals_per_s']:.0f}/s)")
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel("batch size (evaluations per call)")
+    ax.set_ylabel("evaluations / s (2.2 s walks)")
+    ax.set_title(f"Rollout throughput, {res['integrator']} x{res['substeps']}: {res['cpu']} ({res['cpu_count']} cores), {res['date']}",
+                 fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def parse_backends(s: str):
+    out = [x.strip() for x in s.split(",") if x.strip()]
+    bad = [x for x in out if x not in ("analytic", "mjx")]
+    if not out or bad or len(set(out)) != len(out):
+        raise argparse.ArgumentTypeError(f"backends: a comma-separated subset of analytic,mjx, got {s!r}")
+    return out
 
 
 def parse_batches(s: str):
@@ -235,8 +305,12 @@ def main(argv=None):
     ap.add_argument("--peer-rounds", type=int, default=PEER_ROUNDS, help="timed peer rounds (best is kept)")
     ap.add_argument("--workers", type=int, default=None, help="peer processes (default os.cpu_count())")
     ap.add_argument("--cache", action="store_true", help="allow the persistent JAX compilation cache")
+    ap.add_argument("--backends", type=parse_backends, default=["analytic", "mjx"], help="simulator backends to measure, in order")
+    ap.add_argument("--mjx-batches", type=parse_batches, default=None, help="batch sizes for the mjx backend (default: --batches)")
+    ap.add_argument("--png", default=None, help="write the scaling figure here (default without --json: benchmarks/rollout_scaling.png)")
     ap.add_argument("--devices", type=int, default=1, help=argparse.SUPPRESS)  # internal: the 2-device child
     a = ap.parse_args(argv)
+    plan = {b: (a.mjx_batches or a.batches) if b == "mjx" else a.batches for b in a.backends}
 
     if not a.cache:
         os.environ["HPCJAX_NO_CACHE"] = "1"  # before hpcjax is imported
@@ -245,13 +319,15 @@ def main(argv=None):
         if flag not in os.environ.get("XLA_FLAGS", ""):
             os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
         os.environ.setdefault("JAX_PLATFORMS", "cpu")
-        print(json.dumps(jax_bench(a.batches, a.repeats, a.devices)))
+        print(json.dumps({b: jax_bench(batches, a.repeats, a.devices, b) for b, batches in plan.items()}))
         return 0
 
-    one = jax_bench(a.batches, a.repeats, 1)
-    two = jax_bench_2dev(a.batches, a.repeats, a.cache)
+    ones = {b: jax_bench(batches, a.repeats, 1, b) for b, batches in plan.items()}
+    twos = jax_bench_2dev(plan, a.repeats, a.cache)
     peer = peer_bench(a.peer_evals, a.workers, a.peer_rounds)
 
+    main_b = "analytic" if "analytic" in plan else a.backends[0]
+    one, two = ones[main_b], twos[main_b]
     best_k1 = max(one["evals_per_s"], key=one["evals_per_s"].get)
     best = (one["evals_per_s"][best_k1], f"batch {best_k1}, 1 device")
     if two["evals_per_s"]:
@@ -259,6 +335,8 @@ def main(argv=None):
         if two["evals_per_s"][best_k2] > best[0]:
             best = (two["evals_per_s"][best_k2], f"batch {best_k2}, 2 host devices")
     res = {
+        "backend": main_b,
+        "backends": list(plan),
         "evals_per_s": one["evals_per_s"],
         "compile_s": one["compile_s"],
         "first_call_s": one["first_call_s"],
@@ -280,11 +358,24 @@ def main(argv=None):
         "device": one["device"],
         "cpu": cpu_model(),
         "cpu_count": os.cpu_count(),
+        "date": time.strftime("%Y-%m-%d"),
         "repeats": a.repeats,
         "compile_cache": bool(a.cache),
         "jax_version": one["jax_version"],
         "peer": peer,
     }
+    for b in plan:
+        res[b] = {k: ones[b][k] for k in ("evals_per_s", "compile_s", "first_call_s", "best_call_s", "valid_frac")}
+        res[b]["evals_per_s_2dev"] = twos[b]["evals_per_s"]
+        res[b]["compile_s_2dev"] = twos[b]["compile_s"]
+    if "mjx" in plan and "analytic" in plan:
+        ea, em = res["analytic"]["evals_per_s"], res["mjx"]["evals_per_s"]
+        common = [k for k in em if k in ea]
+        res["mjx_vs_analytic_by_batch"] = {k: em[k] / ea[k] for k in common}
+        res["mjx_vs_analytic"] = (em[max(common, key=em.get)] / ea[max(common, key=em.get)]) if common else None
+    png = a.png or (None if a.json else str(ROOT / "benchmarks" / "rollout_scaling.png"))
+    if png:
+        res["png"] = str(plot(res, png))
     if a.json:
         print(table(res), file=sys.stderr)
         print(json.dumps(res))

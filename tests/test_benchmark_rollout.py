@@ -16,6 +16,7 @@ sys.path.insert(0, str(ROOT))
 from benchmarks import mujoco_peer  # noqa: E402
 
 BATCHES = ("1", "4")
+MJX_BATCHES = ("4",)
 
 
 def _positive(x):
@@ -23,14 +24,43 @@ def _positive(x):
 
 
 @pytest.fixture(scope="module")
-def bench_json():
+def bench_run(tmp_path_factory):
+    png = tmp_path_factory.mktemp("bench") / "scaling.png"
     p = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "rollout.py"), "--json",
-         "--batches", ",".join(BATCHES), "--repeats", "1", "--peer-evals", "2"],
-        cwd=ROOT, capture_output=True, text=True, timeout=300,
+         "--batches", ",".join(BATCHES), "--mjx-batches", ",".join(MJX_BATCHES), "--repeats", "1",
+         "--peer-evals", "2", "--png", str(png)],
+        cwd=ROOT, capture_output=True, text=True, timeout=900,
     )
     assert p.returncode == 0, p.stderr[-4000:]
-    return json.loads(p.stdout)  # stdout is exactly one JSON object
+    return json.loads(p.stdout), png  # stdout is exactly one JSON object
+
+
+@pytest.fixture(scope="module")
+def bench_json(bench_run):
+    return bench_run[0]
+
+
+def test_both_backends_side_by_side(bench_json):
+    r = bench_json
+    assert r["backend"] == "analytic" and r["backends"] == ["analytic", "mjx"]
+    assert r["analytic"]["evals_per_s"] == r["evals_per_s"]  # the top level is the analytic backend's
+    m = r["mjx"]
+    for key in ("evals_per_s", "compile_s", "first_call_s", "best_call_s"):
+        assert sorted(m[key]) == sorted(MJX_BATCHES), key
+        assert all(_positive(v) for v in m[key].values()), (key, m[key])
+    assert sorted(m["evals_per_s_2dev"]) == ["4"] and all(_positive(v) for v in m["evals_per_s_2dev"].values())
+    assert r["mjx_vs_analytic_by_batch"] == pytest.approx({"4": m["evals_per_s"]["4"] / r["evals_per_s"]["4"]})
+    assert r["mjx_vs_analytic"] == pytest.approx(r["mjx_vs_analytic_by_batch"]["4"])
+    # the same walks: both backends find the same gaits valid
+    assert m["valid_frac"]["4"] == r["valid_frac"]["4"]
+
+
+def test_scaling_png_is_written(bench_run):
+    r, png = bench_run
+    assert r["png"] == str(png)
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
 
 
 def test_json_contract(bench_json):
