@@ -113,3 +113,16 @@ def test_mujoco_peer_walks():
         assert np.all((ph[changes + 1, leg] - ph[changes, leg]) % 4 == 1)
     # knees flex in swing and stay inside the joint range
     assert r["knee"].min() > -2.45 and r["knee"].min() < np.radians(-40)
+
+
+def test_gpu_script_refuses_cleanly_without_a_gpu():
+    """benchmarks/gpu_rollout.py is for a CUDA machine; here (CPU only) it says so in one line
+    and exits 3 before compiling anything."""
+    import os
+
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    p = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "gpu_rollout.py")], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 3, p.stderr[-2000:]
+    assert p.stdout == "" and len(p.stderr.strip().splitlines()) == 1
+    assert "no NVIDIA GPU" in p.stderr and "Traceback" not in p.stderr
