@@ -254,6 +254,7 @@ def plot(res: dict, path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, ax = plt.subplots(figsize=(7.5, 4.8))
     colours = {"analytic": "tab:blue", "mjx": "tab:orange"}
@@ -267,6 +268,7 @@ def plot(res: dict, path) -> Path:
                label=f"MuJoCo peer, {res['peer']['workers']} processes ({res['peer_evals_per_s']:.0f}/s)")
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")
+    ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
     ax.set_xlabel("batch size (evaluations per call)")
     ax.set_ylabel("evaluations / s (2.2 s walks)")
     ax.set_title(f"Rollout throughput, {res['integrator']} x{res['substeps']}: {res['cpu']} ({res['cpu_count']} cores), {res['date']}",
