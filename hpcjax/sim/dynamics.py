@@ -314,18 +314,18 @@ def solve(a, b):
 
 def linearise(w: Walker, task: Task, q, v, hip, terms=None):
     """Mass matrix, passive force, its velocity Jacobian and the feet's vertical contact forces
-    at one state with the hips at `hip` (from `hips`). `terms(q, v, hip) -> (M, F, foot_fy)`
-    swaps in another source of the rigid-body terms (the MJX one)."""
-    if terms is None:  # closed form: the Jacobian assembled from the contact law's (see contact_forces)
-        fc, foot_fy, jc = contact_forces(w, task, q, v, hip, jacobian=True)
+    at one state with the hips at `hip` (from `hips`). `terms(q, v, hip) -> (M, F_rigid)`
+    swaps in another source of the rigid-body terms (the MJX one), called once: M comes out of
+    the same linearisation as F_rigid (its tangent is zero), and only those terms go through
+    forward mode. Contact and knee limits are the closed form for both sources, with their
+    Jacobian assembled from the contact law's (see contact_forces)."""
+    fc, foot_fy, jc = contact_forces(w, task, q, v, hip, jacobian=True)
+    if terms is None:
         return (mass_matrix(w, q, hip), rigid_forces(w, q, v, hip) + fc,
                 jc + rigid_velocity_jacobian(w, q, v, hip), foot_fy)
-    else:
-        mass = terms(q, v, hip)[0]
-        force = lambda vv: terms(q, vv, hip)[1:]
-    (f, foot_fy), jv = jax.linearize(force, v)
-    jac = jax.vmap(lambda e: jv(e)[0], out_axes=1)(jnp.eye(4))
-    return mass, f, jac, foot_fy
+    (mass, fr), jv = jax.linearize(lambda vv: terms(q, vv, hip), v)
+    jr = jax.vmap(lambda e: jv(e)[1], out_axes=1)(jnp.eye(4))
+    return mass, fr + fc, jr + jc, foot_fy
 
 
 def advance(q, v, mass, force, jac, knee_torque, h, theta=1.0):
