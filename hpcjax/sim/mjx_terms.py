@@ -11,8 +11,9 @@ row gather for the hips). `make`'s terms go through `scalarise`: MJX's program i
 once, at trace time, on the model's constants, leaving only the scalar arithmetic that depends
 on the state (about ten times fewer operations per step than MJX itself, and none of its
 gathers and small dots); the result is the same function to rounding. `dynamics.linearise`
-linearises it in the velocities together with the contact forces, so dF/dv includes MJX's own
-d(bias)/d(qvel), as the closed form's includes d(rigid_forces)/dv.
+linearises it in the velocities, so dF/dv includes MJX's own d(bias)/d(qvel) (the closed form
+writes d(rigid_forces)/dv out); the contact forces and their Jacobian are the closed form's,
+shared by both backends.
 
 Nothing here holds a traced value: the device model is made once under
 `jax.ensure_compile_time_eval` (so it is concrete even when first asked for inside a trace)
