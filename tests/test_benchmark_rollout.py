@@ -126,3 +126,21 @@ def test_gpu_script_refuses_cleanly_without_a_gpu():
     assert p.returncode == 3, p.stderr[-2000:]
     assert p.stdout == "" and len(p.stderr.strip().splitlines()) == 1
     assert "no NVIDIA GPU" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_step_cost_breakdown_tiny():
+    """benchmarks/step_cost.py: every piece timed, with kernels and XLA's static cost; the
+    closed-form Jacobian assembly is cheaper in flops than the whole linearisation it is in."""
+    from benchmarks import step_cost
+
+    r = step_cost.measure(batch=2, steps=5, repeats=1)
+    rows = r["rows"]
+    assert {"contact forces + Jacobian", "4x4 solve", "whole tick (rollout.simulate)",
+            "gait features (per evaluation / ticks)"} <= set(rows)
+    assert all(_positive(v["ns_per_trial_step"]) for v in rows.values())
+    for name, v in rows.items():
+        if "flops" in v:
+            assert v["kernels"] >= 1 and v["bytes"] > 0, name
+    assert rows["contact forces"]["flops"] < rows["contact forces + Jacobian"]["flops"] < rows["linearise (all of the above)"]["flops"]
+    assert r["integrator"] == "trapezoid" and r["substeps"] == 1
+    assert "| piece |" in step_cost.table(r)
