@@ -180,3 +180,14 @@ def test_load_a_train_run(uninterrupted):
     assert written[["seed", "row", "split", "metric"]].equals(t[["seed", "row", "split", "metric"]])
     assert np.allclose(written["value"], t["value"], equal_nan=True)
     assert len(pd.read_csv(uninterrupted / "steps.csv.gz")) == len(s)
+
+
+def test_chunk_metrics_of_an_all_invalid_chunk_are_nan_not_a_crash():
+    """A chunk in which every evaluation was invalid (e.g. a walk too short for the feature
+    rules) has no stage cost: metrics.csv gets NaN, where it used to raise float(None)."""
+    from hpcjax.report import progress
+
+    m = {"stage_cost": progress._over_trials(np.full(4, np.nan)), "valid": progress._fraction(np.zeros((4, 2), bool))}
+    rows = progress.rows("g", 1, 2, m)
+    assert rows[0][3:] == ["stage_cost", "nan", "nan", "nan", 0]
+    assert rows[1][3:] == ["valid", "0.0", "0.0", repr(m["valid"]["ci_high"]), 8]

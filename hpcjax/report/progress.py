@@ -31,9 +31,16 @@ LABELS = {
 }
 
 
+def _none_nan(x):
+    return float("nan") if x is None else x
+
+
 def _over_trials(values) -> dict:
+    """A metric over trials; NaN (not None) where no trial has a value, e.g. a chunk in which
+    every evaluation was invalid."""
     d = metrics.describe(values)
-    return {"mean": d["mean"], "ci_low": d["ci95"][0], "ci_high": d["ci95"][1], "n": d["n"]}
+    lo, hi = d["ci95"] if d["ci95"] is not None else (None, None)
+    return {"mean": _none_nan(d["mean"]), "ci_low": _none_nan(lo), "ci_high": _none_nan(hi), "n": d["n"]}
 
 
 def _fraction(hits) -> dict:
