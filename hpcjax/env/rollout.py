@@ -164,7 +164,15 @@ def gait_features(cfg: SimConfig, trace: Trace, key=None, min_phase: float = fea
     """Features by the authors' rules (`hpcjax.gait.features`) on the angles sampled at
     cfg.feature_rate over [0, cfg.duration] (661 samples at 300 Hz; the sample at t = duration,
     one tick past the trace's last state, holds that state); a phase shorter than min_phase (s)
-    makes the gait invalid (reason DEGENERATE)."""
+    makes the gait invalid (reason DEGENERATE). A key adds the sensor noise (`sensor_noise`) to
+    the noise-free features (`clean_features`)."""
+    g = clean_features(cfg, trace, min_phase)
+    return g if key is None else sensor_noise(cfg, g, key)
+
+
+def clean_features(cfg: SimConfig, trace: Trace, min_phase: float = features.MIN_PHASE_S) -> Gait:
+    """gait_features without sensor noise: a function of the walk alone, so a trial that keeps
+    its impedance and human action (a converged trial) keeps its clean features."""
     n = features.sample_count(cfg.duration, cfg.feature_rate)
     ts = jnp.linspace(0.0, cfg.duration, n)
     sample = lambda x: jnp.interp(ts, trace.t, x)
@@ -179,8 +187,6 @@ def gait_features(cfg: SimConfig, trace: Trace, key=None, min_phase: float = fea
     pros = pros.replace(step=step_r)
     intact = intact.replace(step=step_l)
     dp = jnp.degrees(pros.peak - intact.peak)
-    if key is not None:
-        dp = dp + cfg.sensor_noise_deg * jax.random.normal(key, (4,), dp.dtype)
     dd = pros.duration - intact.duration
     finite = jnp.all(jnp.isfinite(trace.q))
     fell = jnp.min(jnp.where(jnp.isfinite(trace.q[:, 1]), trace.q[:, 1], -jnp.inf)) < cfg.fall_height
@@ -190,9 +196,7 @@ def gait_features(cfg: SimConfig, trace: Trace, key=None, min_phase: float = fea
         [~finite, fell, ~complete, degenerate], [NONFINITE, FELL, INCOMPLETE, DEGENERATE], VALID
     ).astype(jnp.int32)
     valid = reason == VALID
-    st = jnp.where(valid, safety.status(cfg.bounds, dp, dd), -1)
-    cost = jnp.where(valid, safety.phase_cost(cfg.bounds, dp, dd), 1.0)
-    return Gait(
+    return _judged(cfg, Gait(
         prosthetic=pros,
         intact=intact,
         peak_err_deg=dp,
@@ -201,13 +205,45 @@ def gait_features(cfg: SimConfig, trace: Trace, key=None, min_phase: float = fea
         step_err=pros.step - intact.step,
         stance_si=(intact.stance - pros.stance) / (intact.stance + pros.stance),
         step_si=(intact.step - pros.step) / (intact.step + pros.step),
-        status=st,
-        cost=cost,
+        status=jnp.zeros(4, jnp.int32),
+        cost=jnp.zeros(4),
         valid=valid,
         fell=fell,
         finite=finite,
         invalid_reason=reason,
-    )
+    ))
+
+
+def _judged(cfg: SimConfig, g: Gait) -> Gait:
+    """The per-phase status and cost of the measured peak and duration errors."""
+    st = jnp.where(g.valid, safety.status(cfg.bounds, g.peak_err_deg, g.duration_err), -1)
+    cost = jnp.where(g.valid, safety.phase_cost(cfg.bounds, g.peak_err_deg, g.duration_err), 1.0)
+    return g.replace(status=st, cost=cost)
+
+
+def sensor_noise(cfg: SimConfig, clean: Gait, key) -> Gait:
+    """The measured gait: the reference's sensor noise (cfg.sensor_noise_deg, drawn from key)
+    added to the clean peak errors, and the status and cost judged again.
+
+    The sum is rounded once, (clean) + (noise), each operand rounded on its own, whatever
+    program it is compiled into. XLA on CPU contracts a multiply feeding an add into one fused
+    multiply-add where it can, and here both operands are products (degrees(peak_p - peak_i)
+    and sigma * normal): which one it fuses depends on the program around it, so a walk and
+    a frozen trial's replay of its kept gait (hpcjax.train.trial) would round differently. The
+    selects below (never taken: a normal draw and a sum with a finite draw are NaN only where
+    the peak error is) hide the products from the add."""
+    n = jax.random.normal(key, (4,), clean.peak_err_deg.dtype)
+    c = jnp.where(jnp.isnan(n), n, clean.peak_err_deg)
+    noise = jnp.where(jnp.isnan(clean.peak_err_deg), clean.peak_err_deg, cfg.sensor_noise_deg * n)
+    return _judged(cfg, clean.replace(peak_err_deg=c + noise))
+
+
+def gait_shape(cfg: SimConfig) -> Gait:
+    """The shapes and dtypes of one Gait (jax.ShapeDtypeStruct leaves)."""
+    n = cfg.ticks
+    f = lambda *s, dt=jnp.float64: jax.ShapeDtypeStruct(s, dt)
+    trace = Trace(t=f(n), q=f(n, 4), phase=f(n, 2, dt=jnp.int32), hip=f(n, 2), foot_load=f(n, 2))
+    return jax.eval_shape(lambda tr: clean_features(cfg, tr), trace)
 
 
 def evaluate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0, key=None) -> Gait:

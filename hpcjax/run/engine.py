@@ -8,6 +8,15 @@ block of trials with no collective. (A plain jit of the vmap would make the SPMD
 all-reduce the predicate of every batched while loop, e.g. dHDP's epoch loop, across all
 devices and hosts once per iteration.) A lane's result does not depend on its neighbours.
 The trial axis is padded to a multiple of the devices; padded lanes are dropped.
+
+Compaction (TrialConfig.compact, default on): a converged trial (done, stop_on_convergence)
+keeps its impedance and human action, so from its first step done on it is `frozen` and its
+later steps need no walk (trial.make_step(frozen=True) gives the same records bit for bit from
+the noise-free gait it keeps). Between chunks the loop runs the frozen chunk on every lane, and
+the walking chunk only on the lanes that are not frozen, gathered into a smaller batch (a size
+of the ladder `compact_sizes`: the device count times powers of two, so few programs compile),
+and scatters those back: the full-size state and records buffer (what is checkpointed) are the
+same as without compaction, bit for bit.
 """
 from __future__ import annotations
 
@@ -51,6 +60,7 @@ class Programs:
 
     def __init__(self, cfg, algo, walker, chunk: int, eval_steps: int, mesh, task_input: str = "traced"):
         import jax
+        import jax.numpy as jnp
         from jax import lax
         from jax.sharding import PartitionSpec as P
 
@@ -77,16 +87,29 @@ class Programs:
         if eval_steps:
             self.evaluate = per_device(
                 lambda st, hp, task: trial.make_evaluate(with_hp(hp, task), algo, walker, eval_steps)(st), 3)
+        # compaction: the chunk of frozen (converged) lanes, without the walk, and the gather
+        # of the walking lanes into a smaller batch and their scatter back (idx: lane indices,
+        # out-of-range ones mark the small batch's padding: gathered clipped, never scattered)
+        self.frozen = per_device(
+            lambda st, hp, task: trial.make_chunk(with_hp(hp, task), algo, walker, chunk, frozen=True)(st), 3)
+        self.take = jax.jit(lambda tree, idx: jax.tree.map(lambda a: jnp.take(a, idx, axis=0, mode="clip"), tree),
+                            out_shardings=s)
+        self.scatter = jax.jit(
+            lambda full, part, idx: jax.tree.map(lambda f, p: f.at[idx].set(p, mode="drop"), full, part),
+            donate_argnums=0, out_shardings=s)
         self.put = jax.jit(
             lambda buf, rec, off: jax.tree.map(lambda b, r: lax.dynamic_update_slice_in_dim(b, r, off, axis=1), buf, rec),
             donate_argnums=0, out_shardings=s)
         self.compiled = {}
         self.compile_info = {}
 
-    def get(self, name: str, *args):
-        if name not in self.compiled:
-            self.compiled[name], self.compile_info[name] = _compile(getattr(self, name), *args)
-        return self.compiled[name]
+    def get(self, name: str, *args, size: int | None = None):
+        """The compiled program `name` for args (compiled once; `size` names a batch size of
+        the ladder, compaction's smaller walking batches: "chunk[8]")."""
+        key = name if size is None else f"{name}[{size}]"
+        if key not in self.compiled:
+            self.compiled[key], self.compile_info[key] = _compile(getattr(self, name), *args)
+        return self.compiled[key]
 
 
 def _replicated(tree, mesh):
@@ -105,6 +128,61 @@ def local_count(n: int, mesh) -> int:
     per = size // mesh.size
     mine = [i for i, d in enumerate(mesh.devices.flat) if d.process_index == jax.process_index()]
     return int(sum(max(0, min(n, (i + 1) * per) - i * per) for i in mine))
+
+
+# ----------------------------------------------------------------------------- compaction
+
+
+MIN_LANES = 2  # per device: a vmap over one lane is compiled with the batch axis dropped, and
+# its walk rounds differently from the same lane's in any larger batch (measured: from tick 104
+# of the first walk); batches of 2, 3, 4, ... 32 lanes gave the same bits as each other
+
+
+def compact_sizes(size: int, n_devices: int) -> list[int]:
+    """The batch sizes compaction runs the walking chunk at: n_devices times a power of two
+    (MIN_LANES or more per device), below the full (padded) size `size`, the ladder's top."""
+    out, m = [], n_devices * MIN_LANES
+    while m < size:
+        out.append(m)
+        m *= 2
+    return out + [size]
+
+
+def compaction_off_reason(cfg) -> str | None:
+    """Why this group runs without compaction (None: it compacts)."""
+    import jax
+
+    if not getattr(cfg, "compact", True):
+        return "compact = false"
+    if not cfg.stop_on_convergence:
+        return "stop_on_convergence = false: no trial is ever frozen"
+    if jax.process_count() > 1:
+        # which lanes walk is read from the state on the host; across processes every process
+        # would have to agree on it (an all-gather per chunk) and the small batch would move
+        # trials between hosts. Not done: a multi-process run walks every lane.
+        return "multi-process run (jax.distributed): compaction is per single process only"
+    return None
+
+
+def _compact_chunk(programs: Programs, state, hp, task, ladder: list[int]):
+    """One chunk with compaction -> (state, records, walking batch size). The lanes not frozen
+    run the walking chunk, gathered into the ladder's smallest batch that holds them (the
+    full batch, as without compaction, when that is the ladder's top); the frozen ones run
+    the frozen chunk. (Padded lanes repeat the last trial, so they freeze with it.)"""
+    size = ladder[-1]
+    walk = np.flatnonzero(~np.asarray(state.frozen))
+    m = next(s for s in ladder if s >= walk.size)
+    if m == size and walk.size:
+        return (*programs.get("chunk", state, hp, task)(state, hp, task), size)
+    f_state, f_rec = programs.get("frozen", state, hp, task)(state, hp, task)
+    if not walk.size:
+        return f_state, f_rec, 0
+    idx = np.full(m, size, np.int32)  # the small batch's padding: gathered clipped, dropped on scatter
+    idx[:walk.size] = walk
+    sub = programs.get("take", (state, hp), idx, size=m)((state, hp), idx)
+    part = programs.get("chunk", *sub, task, size=m)(*sub, task)
+    full = programs.get("scatter", (f_state, f_rec), part, idx, size=m)
+    return (*full((f_state, f_rec), part, idx), m)
 
 
 # ----------------------------------------------------------------------------- the loop
@@ -178,22 +256,31 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
     n_local = int(np.sum(rows < n))
     n_chunks = steps // chunk
     compile_s = programs.compile_info["chunk"]["compile_s"] if "chunk" not in compiled_before else None
+    off_reason = compaction_off_reason(cfg)
+    ladder = compact_sizes(size, mesh.size)
+    walked = 0  # lane-steps through the walking chunk (the padding of its batch included)
+    compiling = lambda: sum(v["compile_s"] for v in programs.compile_info.values())
     put = None
     t_run = 0.0
     for c in range(start, n_chunks):
-        t0 = time.perf_counter()
-        state, rec = chunk_c(state, hp, task)
+        t0, c0 = time.perf_counter(), compiling()
+        if off_reason is None:
+            state, rec, lanes = _compact_chunk(programs, state, hp, task, ladder)
+        else:
+            (state, rec), lanes = chunk_c(state, hp, task), size
+        walked += lanes * chunk
         if put is None:
             put = programs.get("put", records, rec, np.int32(0))
         records = put(records, rec, np.int32(c * chunk))
         jax.block_until_ready(records)
-        dt = time.perf_counter() - t0
+        dt = time.perf_counter() - t0 - (compiling() - c0)  # compaction's smaller batches compile in the loop
         t_run += dt
         if ckpt is not None and ((c + 1) % checkpoint_every == 0 or c + 1 == n_chunks):
             ckpt.save(c + 1, {"state": state, "records": records})
         if progress_fn is not None:
             progress_fn(chunk * n_local, {"evals_per_s": chunk * n_local / max(dt, 1e-9), "compile_s": compile_s,
                                           "chunk": c + 1, "step": (c + 1) * chunk, "trials": n_local,
+                                          "walking_lanes": lanes,
                                           "metrics": _chunk_metrics(rec, state, n)})
     if ckpt is not None:
         ckpt.close()
@@ -223,6 +310,10 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
         "evaluations_per_s": steps_run * int(sel.size) / t_run if t_run else None,
         "learning_steps_per_s": steps_run * int(sel.size) / t_run if t_run else None,
         "resumed_from_step": start * chunk,
+        # compaction: lane-steps (padded lanes included) that walked the 2.2 s simulation, and
+        # those that did not (frozen: converged trials, replayed from their noise-free gait)
+        "compact": off_reason is None, "compact_off": off_reason, "compact_sizes": ladder,
+        "lane_steps": steps_run * size, "simulated_lane_steps": walked, "skipped_lane_steps": steps_run * size - walked,
     }
     return GroupResult(rows=sel, trials=trials.select(sel), records=local["train"], eval=local.get("eval"),
                        state=local["state"], timing=timing)

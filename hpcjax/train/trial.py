@@ -71,6 +71,9 @@ class TrialConfig:
     conv_window: int = struct.field(pytree_node=False, default=10)
     conv_min: int = 7  # phases in the success band at least this often in the window
     stop_on_convergence: bool = struct.field(pytree_node=False, default=True)
+    # the engine's compaction (hpcjax.run.engine): a converged (done) trial stops walking the
+    # simulator, its later records replayed from the gait it keeps; the same results bit for bit
+    compact: bool = struct.field(pytree_node=False, default=True)
     sensor_noise: bool = struct.field(pytree_node=False, default=True)
     explore: bool = struct.field(pytree_node=False, default=True)
     learn_enabled: bool = struct.field(pytree_node=False, default=True)
@@ -100,6 +103,10 @@ class TrialState:
     band_hist: jnp.ndarray  # (conv_window, 4) bool, most recent last
     converged_at: jnp.ndarray  # int32, -1 while not converged
     done: jnp.ndarray  # bool
+    # the noise-free gait of the last evaluation; while `frozen` it is the gait of (impedance,
+    # v) as they are now (a done trial keeps both), so a done trial's next steps need no walk
+    gait: rollout.Gait
+    frozen: jnp.ndarray  # bool: done, and `gait` is that of the impedance it keeps (make_step(frozen=True))
 
 
 @struct.dataclass
@@ -184,6 +191,8 @@ def init(cfg: TrialConfig, algo: Algorithm, key, init_impedance) -> TrialState:
         band_hist=jnp.zeros((cfg.conv_window, 4), bool),
         converged_at=jnp.full((), -1, jnp.int32),
         done=jnp.zeros((), bool),
+        gait=jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), rollout.gait_shape(cfg.sim)),
+        frozen=jnp.zeros((), bool),
     )
 
 
@@ -228,11 +237,15 @@ class Outcome(NamedTuple):
     in_band: jnp.ndarray  # (4,) bool: in the success band as rule 4 reads it
 
 
-def _evaluate(cfg: TrialConfig, algo: Algorithm, walker: model.Walker, s: TrialState, key):
+def _evaluate(cfg: TrialConfig, algo: Algorithm, walker: model.Walker | None, s: TrialState, key):
     """Evaluate: one gait cycle of the walker at s.impedance with the human offset of s.v (rule
-    1), sensor noise drawn from key when cfg.sensor_noise -> (gait, offset)."""
+    1), sensor noise drawn from key when cfg.sensor_noise -> (gait, noise-free gait, offset).
+    walker None: no walk, the noise-free gait is s.gait (a frozen trial's, make_step(frozen=True))."""
     offset = human_offset(cfg, algo, s.v)
-    return rollout.evaluate(walker, cfg.sim, cfg.task, s.impedance, offset, key if cfg.sensor_noise else None), offset
+    clean = s.gait if walker is None else rollout.clean_features(
+        cfg.sim, rollout.simulate(walker, cfg.sim, cfg.task, s.impedance, offset))
+    g = rollout.sensor_noise(cfg.sim, clean, key) if cfg.sensor_noise else clean
+    return g, clean, offset
 
 
 def _observe(cfg: TrialConfig, algo: Algorithm, s: TrialState, g: rollout.Gait, offset) -> Outcome:
@@ -316,9 +329,11 @@ def _record(s: TrialState, o: Outcome, learned, sf: Safety, u_imp, active, bad_n
 
 
 def _next_state(s: TrialState, key, learner, o: Outcome, u, v, impedance, sf: Safety, conv: Convergence,
-                active) -> TrialState:
-    """The state to carry: a trial that is done keeps everything but its step count and key.
-    A transition is available next step unless the gait was invalid or a phase was reset."""
+                active, clean) -> TrialState:
+    """The state to carry: a trial that is done keeps everything but its step count and key
+    (and is frozen from its first step done on: its impedance and v no longer move, so this
+    step's noise-free gait is that of every later step). A transition is available next step
+    unless the gait was invalid or a phase was reset."""
     keep = lambda a, b: jnp.where(active, a, b)
     return TrialState(
         step=s.step + 1,
@@ -337,34 +352,47 @@ def _next_state(s: TrialState, key, learner, o: Outcome, u, v, impedance, sf: Sa
         band_hist=keep(conv.band_hist, s.band_hist),
         converged_at=conv.converged_at,
         done=conv.done,
+        gait=clean,
+        frozen=~active,
     )
 
 
-def make_step(cfg: TrialConfig, algo: Algorithm, walker: model.Walker):
+def make_step(cfg: TrialConfig, algo: Algorithm, walker: model.Walker, frozen: bool = False):
     """step(state, _) -> (state, record): one learning step, evaluate -> observe -> update ->
-    safety -> act -> record."""
+    safety -> act -> record.
+
+    frozen=True: the step of a frozen trial (state.frozen: done, its noise-free gait of the
+    impedance it keeps already in state.gait), the same state and record bit for bit without
+    the walk and without the learner update (a done trial does not learn). Only for frozen
+    states: the engine runs it on those lanes alone."""
     check_rules(cfg)
 
     def step(s: TrialState, _):
         key, k_noise, k_explore, k_reinit = jax.random.split(s.key, 4)
         active = ~s.done  # once converged (stop_on_convergence) the trial records but stays put
-        g, offset = _evaluate(cfg, algo, walker, s, k_noise)
+        if frozen:
+            active = jnp.zeros((), bool)
+        g, clean, offset = _evaluate(cfg, algo, None if frozen else walker, s, k_noise)
         o = _observe(cfg, algo, s, g, offset)
-        learner, learned, bad_net = _update(cfg, algo, s, o, active)
+        if frozen:  # = _update with active False: the learner kept, nothing learned
+            learner, learned, bad_net = s.learner, jnp.zeros(4, bool), None
+        else:
+            learner, learned, bad_net = _update(cfg, algo, s, o, active)
         sf = safety(cfg, g.status, g.valid, s.fail_streak, s.since_reset, s.quick_fails, bad_net)
-        learner = _reinit(cfg, algo, learner, sf.reinit & active, k_reinit)
+        if not frozen:  # a frozen trial is not active: no reinit
+            learner = _reinit(cfg, algo, learner, sf.reinit & active, k_reinit)
         u, v, u_imp = _act(cfg, algo, learner, o, k_explore)
         impedance = next_impedance(cfg, s.impedance, s.init_impedance, u_imp, sf.reset)
         conv = convergence(cfg, s.step, s.band_hist, s.converged_at, s.done, o.in_band, active)
         rec = _record(s, o, learned, sf, u_imp, active, bad_net)
-        return _next_state(s, key, learner, o, u, v, impedance, sf, conv, active), rec
+        return _next_state(s, key, learner, o, u, v, impedance, sf, conv, active, clean), rec
 
     return step
 
 
-def make_chunk(cfg: TrialConfig, algo: Algorithm, walker: model.Walker, length: int):
-    """state -> (state, records of `length` steps)."""
-    step = make_step(cfg, algo, walker)
+def make_chunk(cfg: TrialConfig, algo: Algorithm, walker: model.Walker, length: int, frozen: bool = False):
+    """state -> (state, records of `length` steps); frozen: of frozen states (make_step)."""
+    step = make_step(cfg, algo, walker, frozen)
     return lambda s: jax.lax.scan(step, s, None, length=length)
 
 

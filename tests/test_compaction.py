@@ -1,0 +1,116 @@
+"""Compaction (TrialConfig.compact, hpcjax.run.engine): a converged trial stops walking the
+simulator and its later steps are replayed from the noise-free gait it keeps; every record,
+the final state, the evaluation pass and a resume are the same bit for bit as without it."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import reference as ref
+from hpcjax.learn import registry
+from hpcjax.run import engine, spec
+from hpcjax.train import trial
+
+# conv_window 3, conv_min 2: of these four trials (seed 0, rows 0-3) three converge within the
+# first 20 steps (at steps 2, 5 and 9 under this config), one does not
+CFG = trial.TrialConfig(steps=20, conv_window=3, conv_min=2)
+INITS = np.loadtxt(ref.ROOT / "initial_impedances_pm10.csv", delimiter=",", skiprows=1)[:4]
+ALGO = registry.get("cmarl")
+
+
+def _leaves(tree):
+    return {jax.tree_util.keystr(p): np.asarray(x) for p, x in jax.tree_util.tree_flatten_with_path(tree)[0]}
+
+
+def assert_same(a, b, what):
+    la, lb = _leaves(a), _leaves(b)
+    assert la.keys() == lb.keys(), what
+    for k in la:
+        assert la[k].shape == lb[k].shape and np.array_equal(la[k], lb[k], equal_nan=la[k].dtype.kind == "f"), \
+            f"{what}{k}"
+
+
+def test_the_frozen_step_is_the_walking_step_of_a_frozen_trial(walker):
+    keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(len(INITS)))
+    st = jax.jit(jax.vmap(lambda k, i: trial.init(CFG, ALGO, k, i)))(keys, INITS)
+    walk = jax.jit(jax.vmap(trial.make_chunk(CFG, ALGO, walker, 5)))
+    frozen = jax.jit(jax.vmap(trial.make_chunk(CFG, ALGO, walker, 5, frozen=True)))
+    st, _ = walk(st)
+    st, _ = walk(st)  # 10 steps: trials 0 and 3 converged (and are frozen), 1 and 2 not yet
+    m = np.asarray(st.frozen)
+    assert m.any() and not m.all(), st.converged_at
+    assert np.all(np.asarray(st.done)[m])
+    a_st, a = walk(st)
+    b_st, b = frozen(st)
+    pick = lambda tree: jax.tree.map(lambda x: np.asarray(x)[m], tree)
+    assert_same(pick(a), pick(b), "records")
+    assert_same(pick(a_st), pick(b_st), "state")
+    # a frozen trial records but stays put; its measured peak errors still carry fresh noise
+    rec = pick(b)
+    assert not rec.active.any() and not rec.learned.any()
+    assert np.all(rec.impedance == rec.impedance[:, :1])
+    assert not np.all(rec.peak_err_deg == rec.peak_err_deg[:, :1])
+
+
+def _train(compact, **kw):
+    return engine.train(CFG.replace(compact=compact), ALGO, spec.batch([0], INITS), chunk=5, eval_steps=3, **kw)
+
+
+@pytest.fixture(scope="module")
+def off():
+    return _train(False)
+
+
+@pytest.fixture(scope="module")
+def on():
+    return _train(True)
+
+
+def test_compaction_changes_nothing_but_the_cost(on, off):
+    for what in ("records", "state", "eval"):
+        assert_same(getattr(on, what), getattr(off, what), what)
+    assert (on.state.converged_at >= 0).sum() >= 2  # the config converges early
+    t_on, t_off = on.timing, off.timing
+    assert t_off["compact"] is False and t_off["simulated_lane_steps"] == t_off["lane_steps"] == 4 * 20
+    assert t_on["compact"] is True and t_on["lane_steps"] == 4 * 20
+    # chunks of 5 steps walk 4, 4, 2 and 2 lanes (frozen from the chunk after the first step done
+    # on: trial 0 from chunk 2, trials 0 and 3 from chunk 3, 0, 2 and 3 from chunk 4; the ladder's
+    # smallest batch is 2)
+    assert t_on["simulated_lane_steps"] == (4 + 4 + 2 + 2) * 5
+    assert t_on["simulated_lane_steps"] + t_on["skipped_lane_steps"] == t_on["lane_steps"]
+    assert any(k.startswith("chunk[") for k in t_on["compiled"])  # a smaller walking batch ran
+
+
+def test_resume_with_compaction_is_the_uninterrupted_run(on, tmp_path):
+    class Stop(Exception):
+        pass
+
+    seen = []
+
+    def stop_after_three(evals, m):
+        seen.append(m.get("walking_lanes"))
+        if m.get("chunk") == 3:
+            raise Stop
+
+    with pytest.raises(Stop):
+        _train(True, checkpoint_dir=tmp_path / "ck", progress_fn=stop_after_three)
+    r = _train(True, checkpoint_dir=tmp_path / "ck", resume=True)
+    assert r.timing["resumed_from_step"] == 15
+    assert r.timing["simulated_lane_steps"] < r.timing["lane_steps"]  # it resumed compacted
+    for what in ("records", "state", "eval"):
+        assert_same(getattr(r, what), getattr(on, what), what)
+
+
+def test_compaction_is_a_validated_config_switch():
+    assert trial.TrialConfig().compact is True
+    assert spec.config_from_dict({"compact": False}).compact is False
+    with pytest.raises(ValueError, match="compact"):
+        spec.config_from_dict({"compact": 1})
+    assert engine.compaction_off_reason(CFG.replace(compact=False)) == "compact = false"
+    assert engine.compaction_off_reason(CFG.replace(stop_on_convergence=False)).startswith("stop_on_convergence")
+    assert engine.compaction_off_reason(CFG) is None
+    assert engine.compact_sizes(32, 1) == [2, 4, 8, 16, 32]  # never one lane per device
+    assert engine.compact_sizes(12, 2) == [4, 8, 12]
+    assert engine.compact_sizes(2, 1) == [2] and engine.compact_sizes(1, 1) == [1]
