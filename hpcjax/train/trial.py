@@ -361,26 +361,25 @@ def make_step(cfg: TrialConfig, algo: Algorithm, walker: model.Walker, frozen: b
     """step(state, _) -> (state, record): one learning step, evaluate -> observe -> update ->
     safety -> act -> record.
 
-    frozen=True: the step of a frozen trial (state.frozen: done, its noise-free gait of the
-    impedance it keeps already in state.gait), the same state and record bit for bit without
-    the walk and without the learner update (a done trial does not learn). Only for frozen
-    states: the engine runs it on those lanes alone."""
+    frozen=True: the step of a frozen trial (state.frozen: done, and state.gait the noise-free
+    gait of the impedance it keeps), the same state and record bit for bit without the walk.
+    Everything after the walk is the same program as in the walking step (the learner update
+    too, which a done trial skips at once): XLA on CPU fuses multiplies into adds depending on
+    what uses them, so a step that left out what a done trial discards would round its costs
+    differently. Only for frozen states: the engine runs it on those lanes alone (on any
+    other it is not active, so it keeps its state)."""
     check_rules(cfg)
 
     def step(s: TrialState, _):
         key, k_noise, k_explore, k_reinit = jax.random.split(s.key, 4)
         active = ~s.done  # once converged (stop_on_convergence) the trial records but stays put
         if frozen:
-            active = jnp.zeros((), bool)
+            active = active & ~s.frozen
         g, clean, offset = _evaluate(cfg, algo, None if frozen else walker, s, k_noise)
         o = _observe(cfg, algo, s, g, offset)
-        if frozen:  # = _update with active False: the learner kept, nothing learned
-            learner, learned, bad_net = s.learner, jnp.zeros(4, bool), None
-        else:
-            learner, learned, bad_net = _update(cfg, algo, s, o, active)
+        learner, learned, bad_net = _update(cfg, algo, s, o, active)
         sf = safety(cfg, g.status, g.valid, s.fail_streak, s.since_reset, s.quick_fails, bad_net)
-        if not frozen:  # a frozen trial is not active: no reinit
-            learner = _reinit(cfg, algo, learner, sf.reinit & active, k_reinit)
+        learner = _reinit(cfg, algo, learner, sf.reinit & active, k_reinit)
         u, v, u_imp = _act(cfg, algo, learner, o, k_explore)
         impedance = next_impedance(cfg, s.impedance, s.init_impedance, u_imp, sf.reset)
         conv = convergence(cfg, s.step, s.band_hist, s.converged_at, s.done, o.in_band, active)
