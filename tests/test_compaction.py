@@ -15,7 +15,9 @@ from hpcjax.train import trial
 
 # conv_window 3, conv_min 2: of these four trials (seed 0, rows 0-3) three converge within the
 # first 20 steps (at steps 2, 5 and 9 under this config), one does not
-CFG = trial.TrialConfig(steps=20, conv_window=3, conv_min=2)
+# "eager": shrink at every ladder size (the default "cost" policy would not recompile for runs
+# this short, where a compile costs more than the walking it saves)
+CFG = trial.TrialConfig(steps=20, conv_window=3, conv_min=2, compact_policy="eager")
 INITS = np.loadtxt(ref.ROOT / "initial_impedances_pm10.csv", delimiter=",", skiprows=1)[:4]
 ALGO = registry.get("cmarl")
 
@@ -114,3 +116,19 @@ def test_compaction_is_a_validated_config_switch():
     assert engine.compact_sizes(32, 1) == [2, 4, 8, 16, 32]  # never one lane per device
     assert engine.compact_sizes(12, 2) == [4, 8, 12]
     assert engine.compact_sizes(2, 1) == [2] and engine.compact_sizes(1, 1) == [1]
+
+
+def test_cost_policy_shrinks_only_when_the_saving_outweighs_the_compile():
+    ladder = engine.compact_sizes(160, 2)  # 4, 8, ..., 128, 160
+    kw = dict(chunk=25, s_per_lane_step=1e-3)
+    # 10 walking lanes -> 16; saving (160 - 16) lanes x 25 steps x 10 chunks x 1 ms = 36 s
+    assert engine.walking_size(160, 10, ladder, "cost", remaining_chunks=10, compile_s=13.0, **kw) == 16
+    # one chunk left: 3.6 s saved < 13 s to compile
+    assert engine.walking_size(160, 10, ladder, "cost", remaining_chunks=1, compile_s=13.0, **kw) == 160
+    # a warm persistent cache (compile 0.5 s) shrinks again for the little it saves
+    assert engine.walking_size(16, 3, ladder, "cost", remaining_chunks=2, compile_s=0.5, **kw) == 4
+    assert engine.walking_size(16, 3, ladder, "eager", remaining_chunks=1, compile_s=99.0, **kw) == 4
+    assert engine.walking_size(16, 0, ladder, "eager", remaining_chunks=1, compile_s=0.0, **kw) == 0  # only the frozen chunk
+    assert engine.walking_size(16, 12, ladder, "eager", remaining_chunks=5, compile_s=0.0, **kw) == 16  # never grows
+    with pytest.raises(ValueError, match="compact_policy"):
+        spec.config_from_dict({"compact_policy": "always"})

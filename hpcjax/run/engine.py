@@ -164,25 +164,39 @@ def compaction_off_reason(cfg) -> str | None:
     return None
 
 
-def _compact_chunk(programs: Programs, state, hp, task, ladder: list[int]):
-    """One chunk with compaction -> (state, records, walking batch size). The lanes not frozen
-    run the walking chunk, gathered into the ladder's smallest batch that holds them (the
-    full batch, as without compaction, when that is the ladder's top); the frozen ones run
-    the frozen chunk. (Padded lanes repeat the last trial, so they freeze with it.)"""
-    size = ladder[-1]
+def walking_size(current: int, walking: int, ladder: list[int], policy: str, *, remaining_chunks: int,
+                 chunk: int, s_per_lane_step: float, compile_s: float) -> int:
+    """The batch size the walking lanes run at next: the ladder's smallest that holds them
+    ("eager"), or ("cost") that only when the lane-steps it saves over the remaining chunks,
+    at this run's measured seconds per lane-step, take longer than compiling its program (this
+    run's compile time of the chunk program: seconds when cold, a fraction of one when the
+    persistent cache has it). Never larger than `current`: frozen lanes stay frozen."""
+    m = 0 if walking == 0 else next(s for s in ladder if s >= walking)  # 0: only the frozen chunk
+    if m >= current:
+        return current
+    if policy == "eager":
+        return m
+    saving = (current - m) * chunk * remaining_chunks * s_per_lane_step
+    return m if saving > compile_s else current
+
+
+def _compact_chunk(programs: Programs, state, hp, task, m: int, size: int):
+    """One chunk with compaction -> (state, records). The lanes not frozen run the walking
+    chunk, gathered into a batch of m lanes (the full batch, as without compaction, when m is
+    the full size); the frozen ones run the frozen chunk. (Padded lanes repeat the last
+    trial, so they freeze with it.)"""
     walk = np.flatnonzero(~np.asarray(state.frozen))
-    m = next(s for s in ladder if s >= walk.size)
-    if m == size and walk.size:
-        return (*programs.get("chunk", state, hp, task)(state, hp, task), size)
+    if m == size:
+        return programs.get("chunk", state, hp, task)(state, hp, task)
     f_state, f_rec = programs.get("frozen", state, hp, task)(state, hp, task)
-    if not walk.size:
-        return f_state, f_rec, 0
+    if m == 0:
+        return f_state, f_rec
     idx = np.full(m, size, np.int32)  # the small batch's padding: gathered clipped, dropped on scatter
     idx[:walk.size] = walk
     sub = programs.get("take", (state, hp), idx, size=m)((state, hp), idx)
     part = programs.get("chunk", *sub, task, size=m)(*sub, task)
     full = programs.get("scatter", (f_state, f_rec), part, idx, size=m)
-    return (*full((f_state, f_rec), part, idx), m)
+    return full((f_state, f_rec), part, idx)
 
 
 # ----------------------------------------------------------------------------- the loop
@@ -262,10 +276,18 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
     compiling = lambda: sum(v["compile_s"] for v in programs.compile_info.values())
     put = None
     t_run = 0.0
+    lanes, s_per_lane_step = size, None
     for c in range(start, n_chunks):
         t0, c0 = time.perf_counter(), compiling()
         if off_reason is None:
-            state, rec, lanes = _compact_chunk(programs, state, hp, task, ladder)
+            walking = int(np.sum(~np.asarray(state.frozen)))
+            if s_per_lane_step is not None or cfg.compact_policy == "eager":  # "cost" times one chunk first
+                # compiling a smaller walking chunk costs about what the full one did in this run;
+                # the first switch also compiles the frozen chunk
+                cost = programs.compile_info["chunk"]["compile_s"] * (1.0 if "frozen" in programs.compiled else 1.5)
+                lanes = walking_size(lanes, walking, ladder, cfg.compact_policy, remaining_chunks=n_chunks - c,
+                                     chunk=chunk, s_per_lane_step=s_per_lane_step or 0.0, compile_s=cost)
+            state, rec = _compact_chunk(programs, state, hp, task, lanes, size)
         else:
             (state, rec), lanes = chunk_c(state, hp, task), size
         walked += lanes * chunk
@@ -275,6 +297,8 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
         jax.block_until_ready(records)
         dt = time.perf_counter() - t0 - (compiling() - c0)  # compaction's smaller batches compile in the loop
         t_run += dt
+        if lanes:
+            s_per_lane_step = dt / (lanes * chunk)
         if ckpt is not None and ((c + 1) % checkpoint_every == 0 or c + 1 == n_chunks):
             ckpt.save(c + 1, {"state": state, "records": records})
         if progress_fn is not None:

@@ -74,6 +74,10 @@ class TrialConfig:
     # the engine's compaction (hpcjax.run.engine): a converged (done) trial stops walking the
     # simulator, its later records replayed from the gait it keeps; the same results bit for bit
     compact: bool = struct.field(pytree_node=False, default=True)
+    # when to move the walking lanes to a smaller batch: "cost" when the simulation it saves over
+    # the remaining chunks outweighs compiling the smaller program (measured in this run: a
+    # cold 13 s compile against a 4 s chunk), "eager" at every smaller batch size of the ladder
+    compact_policy: str = struct.field(pytree_node=False, default="cost")
     sensor_noise: bool = struct.field(pytree_node=False, default=True)
     explore: bool = struct.field(pytree_node=False, default=True)
     learn_enabled: bool = struct.field(pytree_node=False, default=True)
