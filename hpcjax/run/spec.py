@@ -72,7 +72,7 @@ class Spec:
     `out` itself: `hpcjax train`), "studies" (each group in out/<group id>: `hpcjax reproduce`)
     or "sweep" (out/records/<group>.npz, results.csv). `task_input` says how the task enters
     the compiled program: "constant" (one program per group) or "traced" (the groups of one
-    algorithm share a program and the task is an argument: a sweep)."""
+    algorithm share a program and the task is an argument: a sweep, a reproduction)."""
 
     name: str
     layout: str
@@ -922,6 +922,8 @@ def for_protocol(path, overrides=None) -> Spec:
     }))
     paper = {"path": path, "benchmark": benchmark, "reliability": reliability, "eval_seeds": eval_seeds,
              "impedances_name": Path(tr["impedances"]).name, "rows_text": _rows_text(imp.rows)}
+    # the task traced: the reliability studies (cmarl on ramp and fast) run the level study's
+    # compiled programs, a third of the cold compile time of the full reproduction
     return Spec(name=path.stem, layout="studies", groups=groups, seeds=seeds, impedances=[imp], steps=tr["steps"],
                 chunk=chunk, checkpoint_every=1, eval_steps=tr["eval_steps"], cfg=cfg, paper=paper,
-                fingerprint=fingerprint)
+                fingerprint=fingerprint, task_input="traced")
