@@ -84,6 +84,17 @@ def peak_rss_mb(hwm: bool = False) -> float:
     return kb / (1024.0 * 1024.0) if sys.platform == "darwin" else kb / 1024.0
 
 
+def emit(res: dict, text: str, as_json: bool) -> int:
+    """A benchmark's output: with --json the table on stderr and one JSON object on stdout (so
+    stdout parses), else the table on stdout."""
+    if as_json:
+        print(text, file=sys.stderr)
+        print(json.dumps(res))
+    else:
+        print(text)
+    return 0
+
+
 def cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -378,12 +389,7 @@ def main(argv=None):
     png = a.png or (None if a.json else str(ROOT / "benchmarks" / "rollout_scaling.png"))
     if png:
         res["png"] = str(plot(res, png))
-    if a.json:
-        print(table(res), file=sys.stderr)
-        print(json.dumps(res))
-    else:
-        print(table(res))
-    return 0
+    return emit(res, table(res), a.json)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,6 @@ contact + Jacobian), so rows do not add up to the tick.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import re
 import sys
@@ -162,13 +161,10 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.batch < 1 or a.steps < 1 or a.repeats < 1:
         ap.error("--batch, --steps and --repeats must be positive")
+    from benchmarks.rollout import emit
+
     res = measure(a.batch, a.steps, a.repeats)
-    if a.json:
-        print(table(res), file=sys.stderr)
-        print(json.dumps(res))
-    else:
-        print(table(res))
-    return 0
+    return emit(res, table(res), a.json)
 
 
 if __name__ == "__main__":

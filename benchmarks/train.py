@@ -45,7 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # `python3 benchmarks/train.py` puts benchmarks/ first, not the root
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.rollout import cpu_model, parse_batches, peak_rss_mb  # noqa: E402  (no JAX import)
+from benchmarks.rollout import cpu_model, emit, parse_batches, peak_rss_mb  # noqa: E402  (no JAX import)
 
 DEFAULT_BATCHES = (1, 4, 16, 64, 256, 1024)
 QUICK = {"batches": [1, 2], "batches_2dev": [1, 2], "length": 2, "repeats": 1, "seq_trials": 2, "seq_chunks": 1}
@@ -376,12 +376,7 @@ def main(argv=None):
     res["peak_rss_mb"]["1"] = peak_rss_mb()
     if a.png:
         figure(res, a.png)
-    if a.json:
-        print(table(res), file=sys.stderr)
-        print(json.dumps(res))
-    else:
-        print(table(res))
-    return 0
+    return emit(res, table(res), a.json)
 
 
 if __name__ == "__main__":
