@@ -120,15 +120,15 @@ def test_compaction_is_a_validated_config_switch():
 
 def test_cost_policy_shrinks_only_when_the_saving_outweighs_the_compile():
     ladder = engine.compact_sizes(160, 2)  # 4, 8, ..., 128, 160
-    kw = dict(chunk=25, s_per_lane_step=1e-3)
-    # 10 walking lanes -> 16; saving (160 - 16) lanes x 25 steps x 10 chunks x 1 ms = 36 s
-    assert engine.walking_size(160, 10, ladder, "cost", remaining_chunks=10, compile_s=13.0, **kw) == 16
-    # one chunk left: 3.6 s saved < 13 s to compile
-    assert engine.walking_size(160, 10, ladder, "cost", remaining_chunks=1, compile_s=13.0, **kw) == 160
-    # a warm persistent cache (compile 0.5 s) shrinks again for the little it saves
-    assert engine.walking_size(16, 3, ladder, "cost", remaining_chunks=2, compile_s=0.5, **kw) == 4
-    assert engine.walking_size(16, 3, ladder, "eager", remaining_chunks=1, compile_s=99.0, **kw) == 4
-    assert engine.walking_size(16, 0, ladder, "eager", remaining_chunks=1, compile_s=0.0, **kw) == 0  # only the frozen chunk
-    assert engine.walking_size(16, 12, ladder, "eager", remaining_chunks=5, compile_s=0.0, **kw) == 16  # never grows
+    kw = dict(chunk=25, min_saving=20000)
+    # 48 walking lanes -> 64: (160 - 64) lanes x 25 steps x 11 chunks = 26,400 lane-steps saved
+    assert engine.walking_size(160, 48, ladder, "cost", remaining_chunks=11, **kw) == 64
+    # then 13 walking -> 16 would save (64 - 16) x 25 x 10 = 12,000: not worth a compile
+    assert engine.walking_size(64, 13, ladder, "cost", remaining_chunks=10, **kw) == 64
+    assert engine.walking_size(64, 13, ladder, "cost", remaining_chunks=10, chunk=25, min_saving=1000) == 16
+    assert engine.walking_size(160, 48, ladder, "cost", remaining_chunks=1, **kw) == 160  # too late
+    assert engine.walking_size(16, 3, ladder, "eager", remaining_chunks=1, **kw) == 4
+    assert engine.walking_size(16, 0, ladder, "eager", remaining_chunks=1, **kw) == 0  # only the frozen chunk
+    assert engine.walking_size(16, 12, ladder, "eager", remaining_chunks=5, **kw) == 16  # never grows
     with pytest.raises(ValueError, match="compact_policy"):
         spec.config_from_dict({"compact_policy": "always"})

@@ -165,19 +165,19 @@ def compaction_off_reason(cfg) -> str | None:
 
 
 def walking_size(current: int, walking: int, ladder: list[int], policy: str, *, remaining_chunks: int,
-                 chunk: int, s_per_lane_step: float, compile_s: float) -> int:
+                 chunk: int, min_saving: int) -> int:
     """The batch size the walking lanes run at next: the ladder's smallest that holds them
-    ("eager"), or ("cost") that only when the lane-steps it saves over the remaining chunks,
-    at this run's measured seconds per lane-step, take longer than compiling its program (this
-    run's compile time of the chunk program: seconds when cold, a fraction of one when the
-    persistent cache has it). Never larger than `current`: frozen lanes stay frozen."""
+    ("eager"), or ("cost") that only when it saves at least `min_saving` lane-steps of walking
+    over the remaining chunks, against compiling its program (on this machine a cold compile
+    of a chunk, 13-15 s, is worth about 15,000 lane-steps of walking). The choice depends on
+    counts only, never on timing, so a re-run picks the same sizes and finds their programs in
+    the persistent compilation cache. Never larger than `current`: frozen lanes stay frozen."""
     m = 0 if walking == 0 else next(s for s in ladder if s >= walking)  # 0: only the frozen chunk
     if m >= current:
         return current
     if policy == "eager":
         return m
-    saving = (current - m) * chunk * remaining_chunks * s_per_lane_step
-    return m if saving > compile_s else current
+    return m if (current - m) * chunk * remaining_chunks >= min_saving else current
 
 
 def _compact_chunk(programs: Programs, state, hp, task, m: int, size: int):
@@ -276,17 +276,13 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
     compiling = lambda: sum(v["compile_s"] for v in programs.compile_info.values())
     put = None
     t_run = 0.0
-    lanes, s_per_lane_step = size, None
+    lanes = size
     for c in range(start, n_chunks):
         t0, c0 = time.perf_counter(), compiling()
         if off_reason is None:
             walking = int(np.sum(~np.asarray(state.frozen)))
-            if s_per_lane_step is not None or cfg.compact_policy == "eager":  # "cost" times one chunk first
-                # compiling a smaller walking chunk costs about what the full one did in this run;
-                # the first switch also compiles the frozen chunk
-                cost = programs.compile_info["chunk"]["compile_s"] * (1.0 if "frozen" in programs.compiled else 1.5)
-                lanes = walking_size(lanes, walking, ladder, cfg.compact_policy, remaining_chunks=n_chunks - c,
-                                     chunk=chunk, s_per_lane_step=s_per_lane_step or 0.0, compile_s=cost)
+            lanes = walking_size(lanes, walking, ladder, cfg.compact_policy, remaining_chunks=n_chunks - c,
+                                 chunk=chunk, min_saving=cfg.compact_min_saving)
             state, rec = _compact_chunk(programs, state, hp, task, lanes, size)
         else:
             (state, rec), lanes = chunk_c(state, hp, task), size
@@ -297,8 +293,6 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
         jax.block_until_ready(records)
         dt = time.perf_counter() - t0 - (compiling() - c0)  # compaction's smaller batches compile in the loop
         t_run += dt
-        if lanes:
-            s_per_lane_step = dt / (lanes * chunk)
         if ckpt is not None and ((c + 1) % checkpoint_every == 0 or c + 1 == n_chunks):
             ckpt.save(c + 1, {"state": state, "records": records})
         if progress_fn is not None:

@@ -281,7 +281,7 @@ RANGES = {
     "steps": COUNT, "protocol": Choice(("authors", "engine-v1")), "human_model": RULE, "state_form": RULE,
     "state_scale": GT0, "in_band_rule": RULE, "in_band_scale": GE0, "step_band": GE0, "update_on_failure": FLAG,
     "score": RULE, "conv_window": COUNT, "conv_min": COUNT, "stop_on_convergence": FLAG, "compact": FLAG,
-    "compact_policy": Choice(("cost", "eager")), "sensor_noise": FLAG,
+    "compact_policy": Choice(("cost", "eager")), "compact_min_saving": COUNT, "sensor_noise": FLAG,
     "explore": FLAG, "learn_enabled": FLAG, "stance_bound": GT0, "step_bound": GT0, "reset_all_after": COUNT,
     "quick_fail_steps": COUNT, "reinit_after": COUNT, "k_max_factor": GT0,
 }

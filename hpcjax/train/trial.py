@@ -74,10 +74,12 @@ class TrialConfig:
     # the engine's compaction (hpcjax.run.engine): a converged (done) trial stops walking the
     # simulator, its later records replayed from the gait it keeps; the same results bit for bit
     compact: bool = struct.field(pytree_node=False, default=True)
-    # when to move the walking lanes to a smaller batch: "cost" when the simulation it saves over
-    # the remaining chunks outweighs compiling the smaller program (measured in this run: a
-    # cold 13 s compile against a 4 s chunk), "eager" at every smaller batch size of the ladder
+    # when to move the walking lanes to a smaller batch: "cost" when that saves at least
+    # compact_min_saving lane-steps of walking over the remaining chunks (the price of
+    # compiling the smaller program: on the 2-core machine a cold compile, 13-15 s, buys about
+    # 15,000 lane-steps), "eager" at every smaller batch size of the ladder
     compact_policy: str = struct.field(pytree_node=False, default="cost")
+    compact_min_saving: int = struct.field(pytree_node=False, default=20000)
     sensor_noise: bool = struct.field(pytree_node=False, default=True)
     explore: bool = struct.field(pytree_node=False, default=True)
     learn_enabled: bool = struct.field(pytree_node=False, default=True)
