@@ -17,7 +17,7 @@ from hpcjax.train import trial
 # first 20 steps (at steps 2, 5 and 9 under this config), one does not
 # "eager": shrink at every ladder size (the default "cost" policy would not recompile for runs
 # this short, where a compile costs more than the walking it saves)
-CFG = trial.TrialConfig(steps=20, conv_window=3, conv_min=2, compact_policy="eager")
+CFG = trial.TrialConfig(steps=20, conv_window=3, conv_min=2, compact=True, compact_policy="eager")
 INITS = np.loadtxt(ref.ROOT / "initial_impedances_pm10.csv", delimiter=",", skiprows=1)[:4]
 ALGO = registry.get("cmarl")
 
@@ -106,11 +106,12 @@ def test_resume_with_compaction_is_the_uninterrupted_run(on, tmp_path):
 
 
 def test_compaction_is_a_validated_config_switch():
-    assert trial.TrialConfig().compact is True
+    assert trial.TrialConfig().compact is False  # opt-in: see TrialConfig.compact
     assert spec.config_from_dict({"compact": False}).compact is False
     with pytest.raises(ValueError, match="compact"):
         spec.config_from_dict({"compact": 1})
     assert engine.compaction_off_reason(CFG.replace(compact=False)) == "compact = false"
+    assert engine.compaction_off_reason(trial.TrialConfig()) == "compact = false"
     assert engine.compaction_off_reason(CFG.replace(stop_on_convergence=False)).startswith("stop_on_convergence")
     assert engine.compaction_off_reason(CFG) is None
     assert engine.compact_sizes(32, 1) == [2, 4, 8, 16, 32]  # never one lane per device
