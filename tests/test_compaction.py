@@ -106,12 +106,11 @@ def test_resume_with_compaction_is_the_uninterrupted_run(on, tmp_path):
 
 
 def test_compaction_is_a_validated_config_switch():
-    assert trial.TrialConfig().compact is False  # opt-in: see TrialConfig.compact
+    assert trial.TrialConfig().compact is True
     assert spec.config_from_dict({"compact": False}).compact is False
     with pytest.raises(ValueError, match="compact"):
         spec.config_from_dict({"compact": 1})
     assert engine.compaction_off_reason(CFG.replace(compact=False)) == "compact = false"
-    assert engine.compaction_off_reason(trial.TrialConfig()) == "compact = false"
     assert engine.compaction_off_reason(CFG.replace(stop_on_convergence=False)).startswith("stop_on_convergence")
     assert engine.compaction_off_reason(CFG) is None
     assert engine.compact_sizes(32, 1) == [2, 4, 8, 16, 32]  # never one lane per device

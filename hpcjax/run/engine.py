@@ -9,7 +9,7 @@ all-reduce the predicate of every batched while loop, e.g. dHDP's epoch loop, ac
 devices and hosts once per iteration.) A lane's result does not depend on its neighbours.
 The trial axis is padded to a multiple of the devices; padded lanes are dropped.
 
-Compaction (TrialConfig.compact, opt-in: see its comment): a converged trial (done, stop_on_convergence)
+Compaction (TrialConfig.compact, default on; see its comment): a converged trial (done, stop_on_convergence)
 keeps its impedance and human action, so from its first step done on it is `frozen` and its
 later steps need no walk (trial.make_step(frozen=True) gives the same records bit for bit from
 the noise-free gait it keeps). Between chunks the loop runs the frozen chunk on every lane, and

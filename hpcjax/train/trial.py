@@ -73,11 +73,13 @@ class TrialConfig:
     stop_on_convergence: bool = struct.field(pytree_node=False, default=True)
     # the engine's compaction (hpcjax.run.engine): a converged (done) trial stops walking the
     # simulator, its later records replayed from the gait it keeps; the same results bit for bit
-    # Off by default: the tests show the same bits on and off for batches of up to 32 lanes,
-    # but two full reproductions (160 trials, 2 devices) whose walking batches went 160 -> 64
-    # -> 16 and 160 -> 64 gave different records for the study that differed, so a result
-    # would depend on the batch layout (README, "converged trials")
-    compact: bool = struct.field(pytree_node=False, default=False)
+    # On by default. The tests find the same bits on and off for batches of up to 32 lanes, but
+    # two full reproductions (160 trials, 2 devices) whose walking batches went 160 -> 64 -> 16
+    # and 160 -> 64 gave different records for the study that differed: at that size a result
+    # depends on the batch layout, as it does on the device count (README, "converged trials");
+    # the cost policy's layout is a function of the run's counts, so a re-run or a resume
+    # reproduces it bit for bit
+    compact: bool = struct.field(pytree_node=False, default=True)
     # when to move the walking lanes to a smaller batch: "cost" when that saves at least
     # compact_min_saving lane-steps of walking over the remaining chunks (the price of
     # compiling the smaller program: on the 2-core machine a cold compile, 13-15 s, buys about
