@@ -63,7 +63,10 @@ def test_mjx_mismatch_names_both_versions_and_the_fix(engine, mjx, ok):
 def test_mismatched_pair_is_a_clear_cli_error(monkeypatch, capsys):
     """The check runs when the MJX backend is first used; the CLI prints it, no traceback."""
     monkeypatch.setattr(provenance, "version", lambda d: "3.17.0" if d == "mujoco-mjx" else "4.1.0")
+    import hpcjax.sim
+
     monkeypatch.delitem(sys.modules, "hpcjax.sim.mjx_terms", raising=False)
+    monkeypatch.delattr(hpcjax.sim, "mjx_terms", raising=False)  # else `from hpcjax.sim import mjx_terms` reuses it
     assert cli.main(["simulate", "--backend", "mjx", "--json"]) == 2
     err = capsys.readouterr().err
     assert "mujoco 4.1.0 and mujoco-mjx 3.17.0" in err and "Traceback" not in err
