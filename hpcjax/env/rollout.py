@@ -137,7 +137,8 @@ def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0)
     def tick(carry, path):
         q, v, knees = carry
         hip = lambda s: dynamics.scale_hips(w, task, path[s], amp)
-        mass, force, jac, load = dynamics.linearise(w, task, q, v, hip(0), terms)
+        hip0 = hip(0)
+        mass, force, jac, load = dynamics.linearise(w, task, q, v, hip0, terms)
         knees = jax.vmap(lambda s, qq, qd, own, other: fsic.next_phase(cfg.rules, s, qq, qd, own, other))(
             knees, q[2:], v[2:], load, load[::-1]
         )
@@ -147,8 +148,7 @@ def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0)
         for s in range(1, cfg.substeps):
             m2, f2, j2, _ = dynamics.linearise(w, task, q1, v1, hip(s), terms)
             q1, v1 = dynamics.advance(q1, v1, m2, f2, j2, torque, h, theta)
-        foot = 0.5 * (jnp.sin(hip(0)[0]) + jnp.sin(hip(0)[0] + q[2:]))  # foot_x at this tick
-        return (q1, v1, knees), (q, knees.phase, load, foot)
+        return (q1, v1, knees), (q, knees.phase, load, _foot(hip0[0], q[2:]))
 
     ns = jnp.arange(cfg.ticks)
     t = ns * cfg.tick
@@ -159,12 +159,14 @@ def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0)
     return Trace(t=t, q=qs, phase=phases, hip=hip, foot_load=loads, foot=feet)
 
 
+def _foot(hip, knee):
+    """Foot x relative to the pelvis from hip and knee angles (the authors' unit-leg rule)."""
+    return 0.5 * (jnp.sin(hip) + jnp.sin(hip + knee))
+
+
 def foot_x(trace: Trace):
     """(N, 2) foot x relative to the pelvis [left, right], per tick."""
-    if trace.foot is not None:
-        return trace.foot
-    hip, knee = trace.hip, trace.q[:, 2:]
-    return 0.5 * (jnp.sin(hip) + jnp.sin(hip + knee))
+    return trace.foot if trace.foot is not None else _foot(trace.hip, trace.q[:, 2:])
 
 
 def gait_features(cfg: SimConfig, trace: Trace, key=None, min_phase: float = features.MIN_PHASE_S) -> Gait:

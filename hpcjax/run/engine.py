@@ -152,7 +152,7 @@ def compaction_off_reason(cfg) -> str | None:
     """Why this group runs without compaction (None: it compacts)."""
     import jax
 
-    if not getattr(cfg, "compact", True):
+    if not cfg.compact:
         return "compact = false"
     if not cfg.stop_on_convergence:
         return "stop_on_convergence = false: no trial is ever frozen"
@@ -180,12 +180,11 @@ def walking_size(current: int, walking: int, ladder: list[int], policy: str, *, 
     return m if (current - m) * chunk * remaining_chunks >= min_saving else current
 
 
-def _compact_chunk(programs: Programs, state, hp, task, m: int, size: int):
+def _compact_chunk(programs: Programs, state, hp, task, walk, m: int, size: int):
     """One chunk with compaction -> (state, records). The lanes not frozen run the walking
     chunk, gathered into a batch of m lanes (the full batch, as without compaction, when m is
     the full size); the frozen ones run the frozen chunk. (Padded lanes repeat the last
-    trial, so they freeze with it.)"""
-    walk = np.flatnonzero(~np.asarray(state.frozen))
+    trial, so they freeze with it.) walk: the indices of the lanes not frozen."""
     if m == size:
         return programs.get("chunk", state, hp, task)(state, hp, task)
     f_state, f_rec = programs.get("frozen", state, hp, task)(state, hp, task)
@@ -280,10 +279,10 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
     for c in range(start, n_chunks):
         t0, c0 = time.perf_counter(), compiling()
         if off_reason is None:
-            walking = int(np.sum(~np.asarray(state.frozen)))
-            lanes = walking_size(lanes, walking, ladder, cfg.compact_policy, remaining_chunks=n_chunks - c,
+            walk = np.flatnonzero(~np.asarray(state.frozen))
+            lanes = walking_size(lanes, walk.size, ladder, cfg.compact_policy, remaining_chunks=n_chunks - c,
                                  chunk=chunk, min_saving=cfg.compact_min_saving)
-            state, rec = _compact_chunk(programs, state, hp, task, lanes, size)
+            state, rec = _compact_chunk(programs, state, hp, task, walk, lanes, size)
         else:
             (state, rec), lanes = chunk_c(state, hp, task), size
         walked += lanes * chunk

@@ -72,8 +72,7 @@ class TrialConfig:
     conv_min: int = 7  # phases in the success band at least this often in the window
     stop_on_convergence: bool = struct.field(pytree_node=False, default=True)
     # the engine's compaction (hpcjax.run.engine): a converged (done) trial stops walking the
-    # simulator, its later records replayed from the gait it keeps; the same results bit for bit
-    # On by default. The tests find the same bits on and off for batches of up to 32 lanes, but
+    # simulator, its later records replayed from the gait it keeps. The tests find the same bits on and off for batches of up to 32 lanes, but
     # two full reproductions (160 trials, 2 devices) whose walking batches went 160 -> 64 -> 16
     # and 160 -> 64 gave different records for the study that differed: at that size a result
     # depends on the batch layout, as it does on the device count (README, "converged trials");
