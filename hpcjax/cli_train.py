@@ -56,6 +56,20 @@ def _train(args) -> int:
     return 0
 
 
+def _pretrain_human(args) -> int:
+    from hpcjax import io
+    from hpcjax.train import human_pretrain
+
+    out = io.check_writable(Path(args.out), "--out")
+    _, quality = human_pretrain.write(out)
+    a, still = quality["acting"], quality["still"]
+    print(f"{out}: human pre-trained (hpcjax.train.human_pretrain.Pretrain defaults); prosthesis at the target, "
+          f"|lambda_i - lambda_o| {a['step_error_first_m'] * 100:.2f} cm -> {a['step_error_last5_m'] * 100:.2f} cm "
+          f"over {quality['settings']['steps']} walks (a human that keeps its impedance: "
+          f"{still['step_error_last5_m'] * 100:.2f} cm); mean |a_h| {a['mean_abs_action']:.2f}")
+    return 0
+
+
 def _fmt(d):
     if not d or d.get("mean") is None:
         return "—"
@@ -167,6 +181,12 @@ def add_commands(sub) -> None:
                    help="evaluation-pass steps after training (learned policy, no learning or noise); 0: none")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(run=_train)
+
+    h = sub.add_parser("pretrain-human", help="pre-train the physical human of --set human=authors (writes the weights)",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    h.add_argument("--out", default="models/human_authors.npz",
+                   help="weights file to write (an assessment JSON is written beside it)")
+    h.set_defaults(run=_pretrain_human)
 
     r = sub.add_parser("report", help="metrics table and learning curves of finished runs",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)

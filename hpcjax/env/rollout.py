@@ -122,10 +122,11 @@ def _terms(cfg: SimConfig, w: Walker, task: Task):
     raise ValueError(f"unknown simulator backend {cfg.backend!r}; choose 'analytic' or 'mjx'")
 
 
-def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0) -> Trace:
-    """Run the walker; impedance (12,) drives the prosthetic (right) knee, the intact (left)
-    knee keeps the target impedance."""
-    imp = jnp.stack([jnp.asarray(fsic.TARGET), jnp.asarray(impedance, jnp.float64)])  # [left, right]
+def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0, intact=None) -> Trace:
+    """Run the walker; impedance (12,) drives the prosthetic (right) knee, `intact` (12,) the
+    intact (left) knee (None: the target impedance, a human who does not adapt its knee)."""
+    intact = jnp.asarray(fsic.TARGET) if intact is None else jnp.asarray(intact, jnp.float64)
+    imp = jnp.stack([intact, jnp.asarray(impedance, jnp.float64)])  # [left, right]
     amp = human_amplitude(cfg, jnp.asarray(human_action, jnp.float64))
     terms = _terms(cfg, w, task)
     h = cfg.tick / cfg.substeps
@@ -254,8 +255,9 @@ def gait_shape(cfg: SimConfig) -> Gait:
     return jax.eval_shape(lambda tr: clean_features(cfg, tr), trace)
 
 
-def evaluate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0, key=None) -> Gait:
-    """Task, 12 impedance values, human action and a PRNG key -> gait features. A key adds the
-    reference's sensor noise to the measured peak errors; key=None measures without noise."""
-    return gait_features(cfg, simulate(w, cfg, task, impedance, human_action), key)
+def evaluate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0, key=None, intact=None) -> Gait:
+    """Task, 12 impedance values, human action, a PRNG key and the intact knee's impedance
+    (None: the target) -> gait features. A key adds the reference's sensor noise to the
+    measured peak errors; key=None measures without noise."""
+    return gait_features(cfg, simulate(w, cfg, task, impedance, human_action, intact), key)
 

@@ -129,3 +129,21 @@ def invalid_counts(reason) -> dict:
     from hpcjax.env.rollout import INVALID_REASONS
 
     return {name: int(np.sum(np.asarray(reason) == code)) for code, name in enumerate(INVALID_REASONS) if code > 0}
+
+
+BOOTSTRAP_RESAMPLES = 10_000
+
+
+def bootstrap_mean_ci(values, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0) -> dict:
+    """mean, n and the percentile bootstrap 95 % CI of the mean of the finite values (a paired
+    comparison passes the per-pair differences: the paired mean difference and its CI). The
+    resamples come from a fixed seed, so a report regenerates to the same digits."""
+    a = np.asarray(values, dtype=np.float64)
+    a = a[np.isfinite(a)]
+    n = int(a.size)
+    if n == 0:
+        return {"mean": None, "n": 0, "ci95": [None, None]}
+    rng = np.random.default_rng(seed)
+    means = a[rng.integers(0, n, size=(resamples, n))].mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return {"mean": float(a.mean()), "n": n, "ci95": [float(lo), float(hi)]}

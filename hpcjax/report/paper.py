@@ -48,7 +48,7 @@ CRITERION_NAMES = {
 CURVES = ("stage_cost", "peak_error", "symmetry")
 CSV_FIELDS = ("table", "study", "algorithm", "task", "pass", "criterion", "trials", "seeds", "initial_impedances",
               "n", "mean", "std", "ci95_low", "ci95_high", "paper_mean", "paper_std", "test", "n_pairs",
-              "statistic", "p_value", "p_holm", "median_diff")
+              "statistic", "p_value", "p_holm", "median_diff", "mean_diff", "mean_diff_ci95_low", "mean_diff_ci95_high")
 
 
 STATUS_WORDS = {1: "in the success band", 0: "outside the success band", -1: "beyond the failure bound"}
@@ -123,7 +123,7 @@ def wilcoxon(a, b) -> dict:
     d = a[ok] - b[ok]
     n = int(ok.sum())
     out = {"test": "Wilcoxon signed-rank", "n": n, "statistic": None, "p": None,
-           "median_diff": float(np.median(d)) if n else None}
+           "median_diff": float(np.median(d)) if n else None, "mean_diff": metrics.bootstrap_mean_ci(d)}
     if n == 0:
         return out
     if not np.any(d != 0):
@@ -143,7 +143,8 @@ def mcnemar_exact(a, b) -> dict:
     n10, n01 = int(np.sum(a & ~b)), int(np.sum(~a & b))
     p = 1.0 if n10 + n01 == 0 else float(stats.binomtest(n10, n10 + n01, 0.5).pvalue)
     return {"test": "McNemar exact", "n": int(len(a)), "statistic": float(n10), "p": p,
-            "median_diff": float(np.mean(a) - np.mean(b)) if len(a) else None, "discordant": [n10, n01]}
+            "median_diff": float(np.mean(a) - np.mean(b)) if len(a) else None, "discordant": [n10, n01],
+            "mean_diff": metrics.bootstrap_mean_ci(a.astype(float) - b.astype(float))}
 
 
 def paired_tests(rec_ref: dict, rec_other: dict, prefix: str = "train", success_split: str | None = None) -> dict:
@@ -249,6 +250,9 @@ def build_table(benchmark: dict, reference: str, reliability: dict | None = None
                 "paper_mean": pv[0] if pv else None, "paper_std": pv[1] if pv else None,
                 "test": t.get("test"), "n_pairs": t.get("n"), "statistic": t.get("statistic"), "p_value": t.get("p"),
                 "p_holm": t.get("p_holm"), "median_diff": t.get("median_diff"),
+                "mean_diff": (t.get("mean_diff") or {}).get("mean"),
+                "mean_diff_ci95_low": (t.get("mean_diff") or {}).get("ci95", [None, None])[0],
+                "mean_diff_ci95_high": (t.get("mean_diff") or {}).get("ci95", [None, None])[1],
             })
 
     for a, (study, task, rec) in benchmark.items():
@@ -306,8 +310,10 @@ def table_markdown(table: dict, reference: str, protocol: dict) -> str:
         f"- **p vs {algo_label(reference)}**: two-sided paired test, trials paired by (seed, initial impedance row): "
         "Wilcoxon signed-rank for stage cost, peak error, symmetry and convergence steps (a trial that never "
         f"converged counts as {steps + 1} steps); McNemar's exact test for success. n = pairs; "
-        f"Holm-adjusted over the {n_tests} tests in brackets; Δ = median paired difference "
-        f"({reference} − other; for success, the difference of rates).",
+        f"Holm-adjusted over the {n_tests} tests in brackets. Δ = the paired mean difference ({reference} − other; "
+        "for success, the difference of rates) with its percentile bootstrap 95 % CI (10,000 resamples of the "
+        "pairs). The signed-rank test asks whether the differences lean to one side, not whether their "
+        "mean or median is 0, so read its p beside Δ.",
         "",
     ]
 
@@ -316,7 +322,8 @@ def table_markdown(table: dict, reference: str, protocol: dict) -> str:
             return "(reference)"
         if r["p_value"] is None:
             return f"— (n {r['n_pairs']})"
-        return f"{_p(r['p_value'])} [Holm {_p(r['p_holm'])}], Δ {_num(r['median_diff'])} (n {r['n_pairs']})"
+        return (f"{_p(r['p_value'])} [Holm {_p(r['p_holm'])}], Δ {_num(r['mean_diff'])} "
+                f"[{_num(r['mean_diff_ci95_low'])}, {_num(r['mean_diff_ci95_high'])}] (n {r['n_pairs']})")
 
     lines += _grid(bench, algos, "algorithm", algo_label, [
         ("ours", lambda r: _cell({"mean": r["mean"], "std": r["std"], "n": r["n"], "ci95": [r["ci95_low"], r["ci95_high"]]}, r["criterion"])),

@@ -136,6 +136,7 @@ class Spec:
             "algo": group.algo, "task": group.task, "seeds": sorted(self.seeds), "impedances": imp.name or str(imp.file),
             "rows": [int(r) for r in imp.rows], "steps": self.steps, "chunk_steps": self.chunk,
             "eval_steps": self.eval_steps, "config": config_dict(self.cfg_for(group)),
+            **human_meta(self.cfg_for(group)),
         }))
 
     def to_dict(self) -> dict:
@@ -150,9 +151,20 @@ class Spec:
             "eval_steps": self.eval_steps,
             "impedances": [{"file": str(i.file), "rows": [int(r) for r in i.rows]} for i in self.impedances],
             "grid": {k: v.tolist() for k, v in self.grid.items()},
-            "config": config_dict(self.cfg),
+            "config": config_dict(self.cfg), **human_meta(self.cfg),
             **({"variants": {k: config_dict(c) for k, c in self.variants.items()}} if self.variants else {}),
         }))
+
+
+def human_meta(cfg) -> dict:
+    """What config.json records of the physical human beyond its config keys: the model and
+    the sha256 of its weights file (nothing under "none", so earlier folders still resume)."""
+    if cfg.human == "none":
+        return {}
+    from hpcjax.env import human
+
+    path = cfg.human_weights or str(human.WEIGHTS_PATH)
+    return {"human": {"model": cfg.human, "weights": path, "weights_sha256": human.weights_sha256(path)}}
 
 
 @dataclasses.dataclass
@@ -284,6 +296,9 @@ RANGES = {
     "compact_policy": Choice(("cost", "eager")), "compact_min_saving": COUNT, "sensor_noise": FLAG,
     "explore": FLAG, "learn_enabled": FLAG, "stance_bound": GT0, "step_bound": GT0, "reset_all_after": COUNT,
     "quick_fail_steps": COUNT, "reinit_after": COUNT, "k_max_factor": GT0,
+    # the physical human (hpcjax.env.human)
+    "human": Choice(("none", "authors", "adaptive")), "human_weights": RULE, "human_range": Range(0.0, 1.0, hi_open=True),
+    "human_lr": GE0, "human_gamma": Range(0.0, 1.0, lo_open=True, hi_open=True), "critic_prev_state": RULE,
 }
 # relations between fields: (key, must not exceed key)
 NOT_ABOVE = (("conv_min", "conv_window"), ("sim.tick", "sim.duration"))
@@ -322,6 +337,7 @@ def check_config(cfg, where: str = "config") -> None:
             raise ValueError(f"{where}: {low} = {_show(flat[low])} must not exceed {high} = {_show(flat[high])}")
     try:
         trial.check_rules(cfg)
+        trial.human_weights(cfg)  # a missing or damaged weights file, before anything is written
     except ValueError as e:
         raise ValueError(f"{where}: {e}") from None
 

@@ -65,6 +65,11 @@ RULES = (
          "paper eq. 10; the published dHDP.m passes an empty target, so its actors never move",
          {"learn.actor_rule": "paper"}, {"learn.actor_rule": "paper"},
          "learn.actor_rule = 'published' reproduces the published code (critic learns, actors frozen)"),
+    Rule(10, "the critic's previous state is x(t−1) as the actor saw it (5·SI)",
+         "paper eqs. 8-9 (one state x); MARL_framework.m l.174-175 has prevstate_x = 5·[state 5·[STSI SLSI]]",
+         {"critic_prev_state": "paper"}, {"critic_prev_state": "paper"},
+         "critic_prev_state = 'published': the driver's previous state, its symmetry entries ×25 "
+         "(the critic and its policy action at x(t−1) read them; the paper wins by default)"),
 )
 
 PROTOCOLS = ("authors", "engine-v1")

@@ -25,14 +25,17 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
-from hpcjax.env import cost, observe as env_observe, rollout
+from hpcjax.control import fsic
+from hpcjax.env import cost, human as env_human, observe as env_observe, rollout
 from hpcjax.env.action import clip_impedance  # noqa: F401 (re-exported: part of this module's API)
 from hpcjax.env.action import explore, explore_human, network_units, next_impedance
 from hpcjax.env.observe import STATE_FORMS, observe
 from hpcjax.env.resets import Safety, all_finite, safety
 from hpcjax.learn import dhdp
+from hpcjax.learn import human as human_learner
 from hpcjax.learn.config import LearnConfig
 from hpcjax.learn.registry import Algorithm
 from hpcjax.sim import model
@@ -54,6 +57,21 @@ class TrialConfig:
     # rule 1: "none": the human's v enters only the cost; "hip_swing": it also scales the
     # prosthetic hip's swing (the same walker for every algorithm: single's v is 0)
     human_model: str = struct.field(pytree_node=False, default="none")
+    # the physical human (hpcjax.env.human), the same in every arm: "none": the intact knee
+    # keeps the target impedance; "authors": the driver's frozen human adjusts it by
+    # a_h * bounds * 0.3 after every evaluation (MARL_framework.m l.84, l.141, l.173);
+    # "adaptive": the same human keeps learning online with its own critic (hpcjax.learn.human)
+    human: str = struct.field(pytree_node=False, default="none")
+    # the human's pre-trained weights ("": the shipped models/human_authors.npz; config.json
+    # records the file's sha256)
+    human_weights: str = struct.field(pytree_node=False, default="")
+    human_range: float = 0.3  # the intact safety box: target -+ human_range |target|, clipped there
+    human_lr: float = 0.1  # "adaptive": the human's learning rate (critic and actor)
+    human_gamma: float = 0.9  # "adaptive": the human's discount
+    # rule 10: the previous state the critic (and its policy action) reads: "paper": x(t-1) as
+    # the actor saw it; "published": its symmetry entries x5 again (prevstate_x = 5*[state
+    # 5*[STSI SLSI]], MARL_framework.m l.174-175)
+    critic_prev_state: str = struct.field(pytree_node=False, default="paper")
     # rule 2: the symmetry entries of the state: "authors": the indices (L - R)/(L + R);
     # "engine-v1": stance and step errors over stance_bound / step_bound. Networks read
     # state_scale times the normalised features; the cost reads them unscaled.
@@ -118,6 +136,7 @@ class TrialState:
     # v) as they are now (a done trial keeps both), so a done trial's next steps need no walk
     gait: rollout.Gait
     frozen: jnp.ndarray  # bool: done, and `gait` is that of the impedance it keeps (make_step(frozen=True))
+    human: env_human.Human  # the physical human: intact impedance and networks (zeros under "none")
 
 
 @struct.dataclass
@@ -145,6 +164,10 @@ class Record:
     reset_all: jnp.ndarray
     reinit: jnp.ndarray
     active: jnp.ndarray  # False once the trial has converged and stopped learning
+    intact_impedance: jnp.ndarray  # (12,) the intact knee's impedance evaluated this step (the human's)
+    intact_step: jnp.ndarray  # lambda_i, m: the intact step length of this evaluation
+    human_clipped: jnp.ndarray  # int32: entries of the human's next impedance held at the intact box's edge
+    v_est: jnp.ndarray  # (4,) the learner's estimated human control paired with this step's cost (network units)
     # the learner's cost of a valid gait or its weights became non-finite on this step (the
     # safety rules then re-initialise the networks); reported per trial as `diverged`
     diverged: jnp.ndarray
@@ -175,11 +198,19 @@ def learn_mask(cfg: TrialConfig, status, usable):
 def check_rules(cfg: TrialConfig) -> None:
     """ValueError naming a trial rule switch with an unknown value (checked before compiling)."""
     valid = {"human_model": ("none", "hip_swing"), "state_form": STATE_FORMS,
-             "in_band_rule": ("authors", "engine-v1"), "score": ("authors", "engine-v1")}
+             "in_band_rule": ("authors", "engine-v1"), "score": ("authors", "engine-v1"),
+             "human": env_human.MODELS, "critic_prev_state": ("paper", "published")}
     for k, ok in valid.items():
         if getattr(cfg, k) not in ok:
             raise ValueError(f"{k} = {getattr(cfg, k)!r}; valid: {', '.join(ok)}")
     dhdp.check_rules(cfg.learn)
+
+
+def human_weights(cfg: TrialConfig) -> dict:
+    """The physical human's starting networks (NumPy; ValueError naming a bad weights file)."""
+    if cfg.human == "none":
+        return jax.tree.map(np.zeros, env_human.SHAPES, is_leaf=lambda s: isinstance(s, tuple))
+    return env_human.load_weights(cfg.human_weights or None)
 
 
 def init(cfg: TrialConfig, algo: Algorithm, key, init_impedance) -> TrialState:
@@ -204,6 +235,7 @@ def init(cfg: TrialConfig, algo: Algorithm, key, init_impedance) -> TrialState:
         done=jnp.zeros((), bool),
         gait=jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), rollout.gait_shape(cfg.sim)),
         frozen=jnp.zeros((), bool),
+        human=env_human.init(human_weights(cfg)),
     )
 
 
@@ -253,8 +285,9 @@ def _evaluate(cfg: TrialConfig, algo: Algorithm, walker: model.Walker | None, s:
     1), sensor noise drawn from key when cfg.sensor_noise -> (gait, noise-free gait, offset).
     walker None: no walk, the noise-free gait is s.gait (a frozen trial's, make_step(frozen=True))."""
     offset = human_offset(cfg, algo, s.v)
+    intact = None if cfg.human == "none" else s.human.impedance
     clean = s.gait if walker is None else rollout.clean_features(
-        cfg.sim, rollout.simulate(walker, cfg.sim, cfg.task, s.impedance, offset))
+        cfg.sim, rollout.simulate(walker, cfg.sim, cfg.task, s.impedance, offset, intact))
     g = rollout.sensor_noise(cfg.sim, clean, key) if cfg.sensor_noise else clean
     return g, clean, offset
 
@@ -277,9 +310,41 @@ def _update(cfg: TrialConfig, algo: Algorithm, s: TrialState, o: Outcome, active
     if not cfg.learn_enabled:
         return s.learner, jnp.zeros(4, bool), None
     mask = learn_mask(cfg, o.gait.status, o.gait.valid & s.have_prev & active)
-    new, _ = algo.update(s.learner, cfg.learn, s.x, s.z, s.u, s.v, o.cost, o.x, o.z, valid=mask)
+    new, _ = algo.update(s.learner, cfg.learn, previous_state(cfg, s.x), s.z, s.u, s.v, o.cost, o.x, o.z, valid=mask)
     learner = jax.tree.map(lambda a, b: jnp.where(active, a, b), new, s.learner)
     return learner, jnp.broadcast_to(mask, (4,)), ~all_finite(learner)
+
+
+def previous_state(cfg: TrialConfig, x):
+    """The previous robot state as the critic reads it (rule 10): x itself ("paper"), or with
+    its symmetry entries x5 again ("published": the driver's prevstate_x, l.174-175)."""
+    if cfg.critic_prev_state == "paper":
+        return x
+    return x * np.array([5.0, 5.0, 1.0, 1.0])
+
+
+def _human(cfg: TrialConfig, s: TrialState, g: rollout.Gait, active):
+    """The physical human's turn (hpcjax.env.human): on a valid gait without a failing phase
+    it reads state_h = (lambda_i - lambda_o) / 2 cm, ("adaptive", while learning) updates its
+    own dHDP on the transition it saw, acts, and moves the intact impedance by a_h * bounds *
+    0.3 inside its box; otherwise (a failure, an invalid gait) it keeps its impedance, as the
+    driver re-walks with ImpHist_h(end, :). -> (Human, entries held at the box's edge)."""
+    h = s.human
+    if cfg.human == "none":
+        return h, jnp.zeros((), jnp.int32)
+    sh = env_human.state(g.intact.step, cfg.learn.lam_ref)
+    ok = g.valid & ~jnp.any(g.status == -1) & jnp.isfinite(sh)
+    sh = jnp.where(ok, sh, 0.0)
+    nets = {"actor": h.actor, "critic": h.critic}
+    if cfg.human == "adaptive" and cfg.learn_enabled:
+        learned = human_learner.update(nets, h.s, h.a, env_human.own_cost(sh), sh, h.have_prev & ok & active,
+                                       cfg.human_lr, cfg.human_gamma)
+        nets = jax.tree.map(lambda a, b: jnp.where(active, a, b), learned, nets)
+    a = jnp.where(ok, env_human.policy(nets["actor"], sh), 0.0)
+    imp, held = env_human.next_impedance(h.impedance, a, cfg.human_range)
+    new = env_human.Human(impedance=jnp.where(ok, imp, h.impedance), actor=nets["actor"], critic=nets["critic"],
+                          s=jnp.where(ok, sh, h.s), a=a, have_prev=ok)
+    return new, jnp.sum(held & ok).astype(jnp.int32)
 
 
 def _reinit(cfg: TrialConfig, algo: Algorithm, learner, reinit, key):
@@ -308,7 +373,8 @@ def _act(cfg: TrialConfig, algo: Algorithm, learner, o: Outcome, key):
     return u, v, u_imp
 
 
-def _record(s: TrialState, o: Outcome, learned, sf: Safety, u_imp, active, bad_net=None) -> Record:
+def _record(s: TrialState, o: Outcome, learned, sf: Safety, u_imp, active, bad_net=None, held=0,
+            physical_human: bool = False) -> Record:
     """Record: what this step saw and did (the costs are NaN before the first transition)."""
     g = o.gait
     bad_cost = s.have_prev & g.valid & ~jnp.all(jnp.isfinite(o.U))
@@ -336,11 +402,15 @@ def _record(s: TrialState, o: Outcome, learned, sf: Safety, u_imp, active, bad_n
         reinit=sf.reinit & active,
         active=active,
         diverged=diverged,
+        intact_impedance=s.human.impedance if physical_human else jnp.asarray(fsic.TARGET),
+        intact_step=g.intact.step,
+        human_clipped=jnp.asarray(held, jnp.int32) * active,
+        v_est=s.v,
     )
 
 
 def _next_state(s: TrialState, key, learner, o: Outcome, u, v, impedance, sf: Safety, conv: Convergence,
-                active, clean) -> TrialState:
+                active, clean, human) -> TrialState:
     """The state to carry: a trial that is done keeps everything but its step count and key
     (and is frozen from its first step done on: its impedance and v no longer move, so this
     step's noise-free gait is that of every later step). A transition is available next step
@@ -365,6 +435,7 @@ def _next_state(s: TrialState, key, learner, o: Outcome, u, v, impedance, sf: Sa
         done=conv.done,
         gait=clean,
         frozen=~active,
+        human=jax.tree.map(keep, human, s.human),
     )
 
 
@@ -389,13 +460,14 @@ def make_step(cfg: TrialConfig, algo: Algorithm, walker: model.Walker, frozen: b
         g, clean, offset = _evaluate(cfg, algo, None if frozen else walker, s, k_noise)
         o = _observe(cfg, algo, s, g, offset)
         learner, learned, bad_net = _update(cfg, algo, s, o, active)
+        human, held = _human(cfg, s, g, active)
         sf = safety(cfg, g.status, g.valid, s.fail_streak, s.since_reset, s.quick_fails, bad_net)
         learner = _reinit(cfg, algo, learner, sf.reinit & active, k_reinit)
         u, v, u_imp = _act(cfg, algo, learner, o, k_explore)
         impedance = next_impedance(cfg, s.impedance, s.init_impedance, u_imp, sf.reset)
         conv = convergence(cfg, s.step, s.band_hist, s.converged_at, s.done, o.in_band, active)
-        rec = _record(s, o, learned, sf, u_imp, active, bad_net)
-        return _next_state(s, key, learner, o, u, v, impedance, sf, conv, active, clean), rec
+        rec = _record(s, o, learned, sf, u_imp, active, bad_net, held, cfg.human != "none")
+        return _next_state(s, key, learner, o, u, v, impedance, sf, conv, active, clean, human), rec
 
     return step
 
@@ -430,7 +502,10 @@ def make_evaluate(cfg: TrialConfig, algo: Algorithm, walker: model.Walker | None
     chunk = make_chunk(ecfg, algo, walker, steps)
 
     def evaluate(trained: TrialState):
-        s = init(ecfg, algo, trained.key, trained.init_impedance).replace(learner=trained.learner)
+        s = init(ecfg, algo, trained.key, trained.init_impedance)
+        # the trained networks, the robot's and (adaptive) the human's as the trial left them
+        s = s.replace(learner=trained.learner, human=s.human.replace(actor=trained.human.actor,
+                                                                     critic=trained.human.critic))
         return chunk(s)[1]
 
     return evaluate
