@@ -137,7 +137,7 @@ def test_adaptive_human_learns_and_the_frozen_one_does_not():
     shipped = human.load_weights()
     np.testing.assert_array_equal(np.asarray(res["authors"].state.human.actor["W1"]),
                                   np.broadcast_to(shipped["actor"]["W1"], (4, 4, 6, 1)))
-    moved = max(np.abs(np.asarray(res["adaptive"].state.human[n][k]) - shipped[n][k]).max()
+    moved = max(np.abs(np.asarray(getattr(res["adaptive"].state.human, n)[k]) - shipped[n][k]).max()
                 for n in ("actor", "critic") for k in ("W1", "W2"))
     assert moved > 0  # it learned (how much, over a whole trial: the README's human section)
     ia, ib = (np.asarray(res[m].records.intact_impedance) for m in ("authors", "adaptive"))

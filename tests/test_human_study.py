@@ -38,7 +38,7 @@ def test_the_study_covers_the_three_humans_and_every_arm(data):
         assert all(data["table1"][m][a]["success_eval"]["n"] == 160 for a in human_study.BENCH)
         assert set(data["reliability"][m]) == set(human_study.TASKS)
         variants = data["ablation"][m]
-        assert len(variants) == 10 and all(v["cmarl"]["n"] >= 80 for v in variants.values())
+        assert len(variants) >= 10 and all(v["cmarl"]["n"] >= 80 for v in variants.values())
 
 
 def test_bootstrap_mean_ci_by_hand():

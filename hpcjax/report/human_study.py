@@ -169,13 +169,14 @@ def human_stats(rec: dict) -> dict:
 def ablation(folder: Path) -> dict:
     recs_dir = folder / "records"
     variants = sorted({p.name.split("-")[0] for p in recs_dir.glob("*-cmarl-level.npz")},
-                      key=lambda v: (v != "authors", int(v[1:].split("_")[0]) if v[0] == "r" else 0))
+                      key=lambda v: (v != "authors", v[0] == "d", int(v[1:].split("_")[0]) if v[0] == "r" else 0))
     out = {}
     for v in variants:
         rc, rs = _load(recs_dir / f"{v}-cmarl-level.npz"), _load(recs_dir / f"{v}-single-level.npz")
         out[v] = {"cmarl": _prop(paper._success(rc, "eval")), "single": _prop(paper._success(rs, "eval")),
                   "cmarl_train": _prop(paper._success(rc, "train")), "single_train": _prop(paper._success(rs, "train")),
-                  "success_eval": _success_diff(rc, rs, "eval"), "stage_cost": _value_diff(rc, rs, "stage_cost")}
+                  "success_eval": _success_diff(rc, rs, "eval"), "stage_cost": _value_diff(rc, rs, "stage_cost"),
+                  "v": {k: vs[k] for k in ("abs_v_median_m", "corr", "corr_ci95")} if (vs := v_stats(rc)) else None}
     return out
 
 
@@ -253,7 +254,7 @@ def render_table1(data: dict) -> str:
 
 def render_reliability(data: dict) -> str:
     lines = ["| task | human | success (evaluation pass) | Δ vs level | converged in training | convergence steps | "
-             "resets per trial | invalid training evaluations | Δ success vs human = none |",
+             "phase resets per trial (of 4 × steps) | invalid training evaluations | Δ success vs human = none |",
              "|---|---|---|---|---|---|---|---|---|"]
     for task in TASKS:
         for i, m in enumerate(data["models"]):
@@ -278,8 +279,11 @@ def render_ablation(data: dict) -> str:
         cells = []
         for m in models:
             r = data["ablation"][m].get(v)
+            corr = r and r["v"] and r["v"]["corr"]
             cells.append("—" if r is None else f"{r['cmarl']['rate']:.2f}, {r['single']['rate']:.2f} "
-                                               f"(n {r['cmarl']['n']}); {_delta(r['success_eval'])}")
+                                               f"(n {r['cmarl']['n']}); {_delta(r['success_eval'])}; v: median "
+                                               f"{1e3 * r['v']['abs_v_median_m']:.2f} mm, corr "
+                                               f"{'—' if corr is None else f'{corr:.2f}'}")
         lines.append(f"| {v} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -322,7 +326,11 @@ def render_pretrain(pre: dict) -> str:
             f"{100 * a['step_error_last5_m']:.2f} | {100 * still['step_error_last5_m']:.2f} |\n"
             f"| | mean \\|a_h\\| (network units) | {a['mean_abs_action']:.3f} | {still['mean_abs_action']:.3f} |\n"
             f"| | entries held at the intact box per walk | {a['held_entries_per_walk']:.3f} | "
-            f"{still['held_entries_per_walk']:.3f} |\n")
+            f"{still['held_entries_per_walk']:.3f} |\n"
+            f"| | largest \\|weight\\| of the actor, W1 / W2 | {pre['weights_abs_max']['actor/W1']:.1f} / "
+            f"{pre['weights_abs_max']['actor/W2']:.1f} | |\n"
+            f"| | largest \\|weight\\| of the critic, W1 / W2 | {pre['weights_abs_max']['critic/W1']:.1f} / "
+            f"{pre['weights_abs_max']['critic/W2']:.1f} | |\n")
 
 
 def _verdict(d: dict, better: str, worse: str, higher_is_better: bool = True) -> str:
@@ -341,8 +349,9 @@ def render_findings(data: dict) -> str:
     out = []
     conv = "; ".join(f"{m}: {t1[m]['cmarl']['success_train']['k']} and {t1[m]['single']['success_train']['k']} of "
                      f"{t1[m]['cmarl']['success_train']['n']}" for m in data["models"])
-    out.append(f"- **Learning works at the authors' hyper-parameters under every human.** Trials of w/human and "
-               f"wout/human that converged in training: {conv} (paper: convergence in 97 and 188 steps on average).")
+    out.append(f"- **Convergence in training** (trials of w/human and wout/human that converged): {conv}. "
+               f"Evaluation-pass success is lower than convergence under every human: a policy that reached the band "
+               f"while learning does not always hold it when restarted from the initial impedance.")
     for m in data["models"]:
         c, s = t1[m]["cmarl"], t1[m]["single"]
         d, sc = s["vs_cmarl"]["success_eval"], s["vs_cmarl"]["stage_cost"]

@@ -134,6 +134,7 @@ def write(path, p: Pretrain = Pretrain()) -> tuple[dict, dict]:
     io.atomic_write_json(path.with_suffix(".json"), {
         "procedure": "hpcjax.train.human_pretrain.Pretrain", "settings": dataclasses.asdict(p),
         "weights_sha256": env_human.weights_sha256(path),
+        "weights_abs_max": {f"{net}/{k}": float(np.abs(a).max()) for net in weights for k, a in weights[net].items()},
         "pretraining": {"walks": int(hist["valid"].size), "valid_walks": int(hist["valid"].sum()),
                         "mean_abs_state_first_episode": float(np.mean(np.abs(hist["s"][0]))),
                         "mean_abs_state_last_episode": float(np.mean(np.abs(hist["s"][-1])))},

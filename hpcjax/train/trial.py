@@ -324,16 +324,18 @@ def previous_state(cfg: TrialConfig, x):
 
 
 def _human(cfg: TrialConfig, s: TrialState, g: rollout.Gait, active):
-    """The physical human's turn (hpcjax.env.human): on a valid gait without a failing phase
-    it reads state_h = (lambda_i - lambda_o) / 2 cm, ("adaptive", while learning) updates its
-    own dHDP on the transition it saw, acts, and moves the intact impedance by a_h * bounds *
-    0.3 inside its box; otherwise (a failure, an invalid gait) it keeps its impedance, as the
-    driver re-walks with ImpHist_h(end, :). -> (Human, entries held at the box's edge)."""
+    """The physical human's turn (hpcjax.env.human): whenever the walk gave it a step length it
+    reads state_h = (lambda_i - lambda_o) / 2 cm, ("adaptive", while learning) updates its own
+    dHDP on the transition it saw, acts, and moves the intact impedance by a_h * bounds * 0.3
+    inside its box, whatever the robot's status (the driver asks the human for an action at
+    every walk, failing ones included, and keeps its impedance through the robot's reset,
+    ImpHist_h(end, :)); a walk without a finite step length leaves the impedance as it is.
+    -> (Human, entries held at the box's edge)."""
     h = s.human
     if cfg.human == "none":
         return h, jnp.zeros((), jnp.int32)
     sh = env_human.state(g.intact.step, cfg.learn.lam_ref)
-    ok = g.valid & ~jnp.any(g.status == -1) & jnp.isfinite(sh)
+    ok = jnp.isfinite(sh)
     sh = jnp.where(ok, sh, 0.0)
     nets = {"actor": h.actor, "critic": h.critic}
     if cfg.human == "adaptive" and cfg.learn_enabled:
