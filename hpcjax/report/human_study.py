@@ -224,9 +224,13 @@ def _delta(d: dict) -> str:
     return f"Δ {_n(m['mean'])} [{_n(m['ci95'][0])}, {_n(m['ci95'][1])}], p {_p(d['p'])}"
 
 
+def _head(*columns) -> list:
+    """A markdown table's header and rule lines."""
+    return ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+
+
 def render_table1(data: dict) -> str:
-    head = "| criterion | human | " + " | ".join(paper.algo_label(a) for a in BENCH) + " |"
-    lines = [head, "|" + "---|" * (len(BENCH) + 2)]
+    lines = _head("criterion", "human", *(paper.algo_label(a) for a in BENCH))
     crits = [("success_eval", "success (evaluation pass)"), ("success_train", "converged in training"),
              ("stage_cost", "stage cost"), ("peak_error", "peak error"), ("symmetry", "symmetry"),
              ("convergence_steps", "convergence steps")]
@@ -253,9 +257,8 @@ def render_table1(data: dict) -> str:
 
 
 def render_reliability(data: dict) -> str:
-    lines = ["| task | human | success (evaluation pass) | Δ vs level | converged in training | convergence steps | "
-             "phase resets per trial (of 4 × steps) | invalid training evaluations | Δ success vs human = none |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = _head("task", "human", "success (evaluation pass)", "Δ vs level", "converged in training", "convergence steps",
+                  "phase resets per trial (of 4 × steps)", "invalid training evaluations", "Δ success vs human = none")
     for task in TASKS:
         for i, m in enumerate(data["models"]):
             r = data["reliability"][m][task]
@@ -272,8 +275,7 @@ def render_ablation(data: dict) -> str:
     models = [m for m in data["models"] if m in data["ablation"]] + [m for m in data["ablation"] if m not in data["models"]]
     if not models:
         return "(no ablation run)\n"
-    lines = ["| rule switched back | " + " | ".join(f"human = {m}: w/human, wout/human success (eval); Δ" for m in models) + " |",
-             "|---|" + "---|" * len(models)]
+    lines = _head("rule switched back", *(f"human = {m}: w/human, wout/human success (eval); Δ" for m in models))
     variants = list(data["ablation"][models[0]])
     for v in variants:
         cells = []
@@ -289,9 +291,9 @@ def render_ablation(data: dict) -> str:
 
 
 def render_v(data: dict) -> str:
-    lines = ["| human | steps | median \\|0.15 v\\| (mm) | 90 % (mm) | max (mm) | median \\|λ_i − λ_o\\| (mm) | "
-             "corr(0.15 v, λ_i − λ_o) [95 % CI] | median \\|z\\| | median \\|v\\| at step 1 / at the end (mm) | \\|v\\| > 0.9 |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = _head("human", "steps", "median \\|0.15 v\\| (mm)", "90 % (mm)", "max (mm)", "median \\|λ_i − λ_o\\| (mm)",
+                  "corr(0.15 v, λ_i − λ_o) [95 % CI]", "median \\|z\\|", "median \\|v\\| at step 1 / at the end (mm)",
+                  "\\|v\\| > 0.9")
     for m in data["models"]:
         r = data["v"][m]
         ci = r["corr_ci95"]
@@ -304,8 +306,8 @@ def render_v(data: dict) -> str:
 
 
 def render_human(data: dict) -> str:
-    lines = ["| human | study | median drift of the intact impedance at the end (× \\|target\\|) | max | steps it moved | "
-             "entries held at the box per trial | median \\|λ_i − λ_o\\| (mm) |", "|---|---|---|---|---|---|---|"]
+    lines = _head("human", "study", "median drift of the intact impedance at the end (× \\|target\\|)", "max",
+                  "steps it moved", "entries held at the box per trial", "median \\|λ_i − λ_o\\| (mm)")
     for m in data["models"]:
         for i, (study, r) in enumerate(data["human"][m].items()):
             lines.append(f"| {m if i == 0 else ''} | {study} | {r['end_drift_median']:.3f} | {r['end_drift_max']:.3f} | "
