@@ -37,7 +37,8 @@ def test_the_study_covers_the_three_humans_and_every_arm(data):
         assert set(data["table1"][m]) == set(human_study.BENCH)
         assert all(data["table1"][m][a]["success_eval"]["n"] == 160 for a in human_study.BENCH)
         assert set(data["reliability"][m]) == set(human_study.TASKS)
-        variants = data["ablation"][m]
+    assert "authors" in data["ablation"]  # the ablation with power, under the driver's human at least
+    for variants in data["ablation"].values():
         assert len(variants) >= 10 and all(v["cmarl"]["n"] >= 80 for v in variants.values())
 
 
