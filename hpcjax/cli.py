@@ -11,6 +11,7 @@ import traceback
 from pathlib import Path
 
 HUMAN_ACTION_LIMIT = 0.25  # m: beyond this the hip-amplitude mapping leaves its tested range
+MAX_FRAMES = 10_000  # of --animate/--render: every frame is drawn and held in memory
 
 
 class UsageError(ValueError):
@@ -54,6 +55,9 @@ def _simulate(args) -> int:
             io.check_writable(path, what)
     if not (math.isfinite(args.fps) and args.fps > 0 and math.isfinite(args.speed) and args.speed > 0):
         raise UsageError(f"--fps {args.fps} and --speed {args.speed} must be positive")
+    frames = 2.2 / args.speed * args.fps  # an evaluation's 2.2 s walk, played at --speed
+    if (args.animate or args.render) and frames > MAX_FRAMES:
+        raise UsageError(f"--fps {args.fps} --speed {args.speed}: {frames:.3g} frames, more than {MAX_FRAMES}")
     if args.animate:  # file names checked before anything is computed
         animate._check_path(args.animate, animate.ANIMATION_SUFFIXES, "--animate")
     if args.render:

@@ -176,16 +176,23 @@ def parse_rows(spec: str | None, n: int) -> list[int]:
     try:
         if ":" in spec:
             a, b = spec.split(":", 1)
-            rows = list(range(int(a or 0), int(b) if b else n))
+            a, b = int(a or 0), int(b) if b else n
+            rows = None
         else:
             rows = [int(x) for x in spec.split(",")]
     except ValueError:
         raise ValueError(f"rows {spec!r}: expected A:B, A or A,B,C") from None
+    if rows is None:  # A:B, clipped before the list is built (0:99999999999 would fill the memory)
+        if a < 0 or b > n:
+            raise ValueError(f"rows {spec!r} out of range: the file has rows 0..{n - 1}")
+        rows = list(range(a, b))
     if not rows:
         raise ValueError(f"rows {spec!r} select no row")
     bad = [r for r in rows if r < 0 or r >= n]
     if bad:
         raise ValueError(f"rows {spec!r} out of range: the file has rows 0..{n - 1}")
+    if len(set(rows)) < len(rows):
+        raise ValueError(f"rows {spec!r} list a row twice (the same trial twice)")
     return rows
 
 

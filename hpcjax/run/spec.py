@@ -252,50 +252,80 @@ class Choice:
     values: tuple | None = None
 
 
+# Upper bounds: every count, size, duration and tolerance has one, from what the compiled
+# program and the machine can hold, so that a typo (1e20) is refused by name instead of
+# failing inside JAX, wrapping in int32 or filling the memory.
+INT32_MAX = 2**31 - 1  # a count the compiled program holds or compares as int32 (the step counter)
+FLOAT_INT = 2**53  # a count used on the host only: exact in float64, where ranges are checked
+MAX_TICKS = 10**6  # 1 ms ticks of one walk (sim.duration / sim.tick): its trace is held per trial
+MAX_SUBSTEPS = 100  # physics steps per tick are unrolled into the compiled tick (100: a 10 us step)
+MAX_EPOCHS = 10**6  # dHDP's gradient steps per phase and learning step (an int32 while-loop counter)
+MAX_HIDDEN = 1024  # hidden units of a network (the weights are per trial, in every checkpoint)
+MAX_WINDOW = 10**6  # conv_window: the (conv_window, 4) band history is per trial, in every checkpoint
+MAX_TOL = 1e6  # a stopping threshold on a loss: larger is a typo (learning would stop at once)
+MAX_DURATION = 600.0  # s: one evaluation's walk (the paper's is 2.2 s)
+MAX_LENGTH = 10.0  # m: a step length, a height, a normalising length (the walker's legs are ~1 m)
+
 FINITE = Range()
-GE0 = Range(0.0)  # a weight, a bound, a noise level, a tolerance
-GT0 = Range(0.0, lo_open=True)  # a duration, a scale
+GE0 = Range(0.0)  # a weight, a bound, a noise level
+GT0 = Range(0.0, lo_open=True)  # a scale
 UNIT = Range(0.0, 1.0)  # a mixing fraction
-COUNT = Range(1, integer=True)  # a size, a count, a number of steps
+COUNT = Range(1, INT32_MAX, integer=True)  # a number of steps (compared with the int32 step counter)
 FLAG = Choice((False, True))
 RULE = Choice()
+
+
+def count(hi) -> Range:
+    """An integer in [1, hi]."""
+    return Range(1, hi, integer=True)
+
+
+def upto(hi, lo_open: bool = True) -> Range:
+    """A duration, length or tolerance: in (0, hi] (lo_open False: [0, hi])."""
+    return Range(0.0, hi, lo_open=lo_open)
 
 # Every leaf of TrialConfig by dotted key (tests/test_bad_input.py checks the table covers them
 # all): applied to every config a command builds (the protocol's preset, a config file or
 # --config, a sweep's config, variants and grid values) before anything is written or compiled.
 RANGES = {
     # the simulator (hpcjax.env.rollout.SimConfig)
-    "sim.duration": GT0, "sim.tick": GT0, "sim.substeps": COUNT,
+    "sim.duration": upto(MAX_DURATION), "sim.tick": upto(1.0), "sim.substeps": count(MAX_SUBSTEPS),
     "sim.backend": Choice(("analytic", "mjx")), "sim.integrator": Choice(("trapezoid", "euler")),
-    "sim.feature_rate": GT0,
+    "sim.feature_rate": upto(1e5),  # Hz: the gait's samples are duration x rate per walk
     "sim.rules.stf_angle": FINITE, "sim.rules.swf_angle": FINITE, "sim.rules.rate": FINITE, "sim.rules.load": GE0,
-    "sim.bounds.success_peak_deg": GT0, "sim.bounds.success_duration": GT0, "sim.bounds.fail_peak_deg": GT0,
-    "sim.bounds.fail_duration": GT0,
-    "sim.ref_step": GT0, "sim.human_gain": FINITE, "sim.human_hips": Choice(("prosthetic", "both")),
-    "sim.fall_height": GE0, "sim.sensor_noise_deg": GE0,
+    "sim.bounds.success_peak_deg": upto(180.0), "sim.bounds.success_duration": upto(1.0),
+    "sim.bounds.fail_peak_deg": upto(180.0), "sim.bounds.fail_duration": upto(1.0),  # degrees; fractions of a cycle
+    "sim.ref_step": upto(MAX_LENGTH), "sim.human_gain": FINITE, "sim.human_hips": Choice(("prosthetic", "both")),
+    "sim.fall_height": upto(MAX_LENGTH, lo_open=False), "sim.sensor_noise_deg": upto(180.0, lo_open=False),
     # the learners (hpcjax.learn.config.LearnConfig)
     "learn.lr_critic": GE0, "learn.lr_robot": GE0, "learn.lr_human": GE0,
     "learn.gamma": Range(0.0, 1.0, lo_open=True, hi_open=True),
     "learn.R_x": GE0, "learn.R_u": GE0, "learn.R_v": GE0, "learn.mu": GE0, "learn.human_bound": GE0,
-    "learn.lam_ref": GT0, "learn.action_bounds": GE0, "learn.critic_tol": GE0, "learn.actor_tol": GE0,
-    "learn.actuator_noise": GE0, "learn.human_noise": GE0, "learn.max_epochs": COUNT, "learn.n_hidden": COUNT,
+    "learn.lam_ref": upto(MAX_LENGTH), "learn.action_bounds": GE0, "learn.critic_tol": upto(MAX_TOL, lo_open=False),
+    "learn.actor_tol": upto(MAX_TOL, lo_open=False),
+    "learn.actuator_noise": GE0, "learn.human_noise": GE0, "learn.max_epochs": count(MAX_EPOCHS),
+    "learn.n_hidden": count(MAX_HIDDEN),
     "learn.critic_bias": FLAG, "learn.cost_form": RULE, "learn.activation": RULE, "learn.gradients": RULE,
     "learn.actor_rule": RULE, "learn.actor_state": RULE, "learn.critic_action": RULE,
-    "learn.cost_mix": UNIT, "learn.value_scale": GT0, "learn.target_tau": UNIT, "learn.critic_hidden": COUNT,
+    "learn.cost_mix": UNIT, "learn.value_scale": GT0, "learn.target_tau": UNIT, "learn.critic_hidden": count(MAX_HIDDEN),
     "learn.maddpg_lr_critic": GE0, "learn.maddpg_lr_robot": GE0, "learn.maddpg_lr_human": GE0,
-    "learn.maddpg_buffer": COUNT, "learn.maddpg_batch": COUNT, "learn.maddpg_steps": COUNT,
+    # replay rows (4, buffer, ~40) and minibatch draws (4, steps, batch) are per trial
+    "learn.maddpg_buffer": count(2**20), "learn.maddpg_batch": count(2**16), "learn.maddpg_steps": count(1000),
     "learn.coma_lr_critic": GE0, "learn.coma_lr_robot": GE0, "learn.coma_lr_human": GE0, "learn.coma_sigma": GT0,
-    "learn.coma_samples": COUNT, "learn.coma_steps": COUNT,
+    # counterfactual draws (4, steps, samples, 16) are per trial and update
+    "learn.coma_samples": count(1024), "learn.coma_steps": count(100),
     # the task (set by the command's task names, never by a config file)
     "task.time_scale": GT0, "task.slope": Range(-math.pi / 2, math.pi / 2, lo_open=True, hi_open=True),
     "task.slope_start": UNIT,  # 1: the start rotated into the slope, 0: the level start on the incline
     # the trial (hpcjax.train.trial.TrialConfig)
     "steps": COUNT, "protocol": Choice(("authors", "engine-v1")), "human_model": RULE, "state_form": RULE,
-    "state_scale": GT0, "in_band_rule": RULE, "in_band_scale": GE0, "step_band": GE0, "update_on_failure": FLAG,
-    "score": RULE, "conv_window": COUNT, "conv_min": COUNT, "stop_on_convergence": FLAG, "compact": FLAG,
-    "compact_policy": Choice(("cost", "eager")), "compact_min_saving": COUNT, "sensor_noise": FLAG,
-    "explore": FLAG, "learn_enabled": FLAG, "stance_bound": GT0, "step_bound": GT0, "reset_all_after": COUNT,
-    "quick_fail_steps": COUNT, "reinit_after": COUNT, "k_max_factor": GT0,
+    "state_scale": GT0, "in_band_rule": RULE, "in_band_scale": GE0, "step_band": upto(MAX_LENGTH, lo_open=False),
+    "update_on_failure": FLAG,
+    "score": RULE, "conv_window": count(MAX_WINDOW), "conv_min": count(MAX_WINDOW), "stop_on_convergence": FLAG,
+    "compact": FLAG, "compact_policy": Choice(("cost", "eager")), "compact_min_saving": count(FLOAT_INT),
+    "sensor_noise": FLAG, "explore": FLAG, "learn_enabled": FLAG, "stance_bound": upto(MAX_DURATION),
+    "step_bound": upto(MAX_LENGTH), "reset_all_after": COUNT, "quick_fail_steps": COUNT, "reinit_after": COUNT,
+    "k_max_factor": GT0,
     # the physical human (hpcjax.env.human)
     "human": Choice(("none", "authors", "adaptive")), "human_weights": RULE, "human_range": Range(0.0, 1.0, hi_open=True),
     "human_lr": GE0, "human_gamma": Range(0.0, 1.0, lo_open=True, hi_open=True), "critic_prev_state": RULE,
@@ -335,6 +365,12 @@ def check_config(cfg, where: str = "config") -> None:
     for low, high in NOT_ABOVE:
         if np.any(np.asarray(flat[low]) > np.asarray(flat[high])):
             raise ValueError(f"{where}: {low} = {_show(flat[low])} must not exceed {high} = {_show(flat[high])}")
+    for per_s, what in (("sim.tick", "ticks"), ("sim.feature_rate", "gait samples")):
+        d, x = flat["sim.duration"], flat[per_s]
+        n = d / x if per_s == "sim.tick" else d * x
+        if n > MAX_TICKS:
+            raise ValueError(f"{where}: sim.duration = {_show(d)} with {per_s} = {_show(x)} is {n:.3g} {what} per walk, "
+                             f"more than {MAX_TICKS} (the walk's trace is held per trial)")
     try:
         trial.check_rules(cfg)
         trial.human_weights(cfg)  # a missing or damaged weights file, before anything is written
@@ -432,6 +468,12 @@ def parse_set(items) -> dict:
     return out
 
 
+# config keys that a config file, a variant or --set may not hold: the command sets them (a
+# value there would be recorded in config.json while the run used the command's)
+OWN_KEYS = {"task": "tasks setting", "steps": "steps setting",
+            "protocol": "protocol setting (train --protocol; a sweep's or reproduction's `protocol` key)"}
+
+
 def protocol_config(name, config=None, base_dir: Path = Path("."), where: str = "config", overrides=None):
     """TrialConfig of learning protocol `name` with `config` (a file path, relative to
     base_dir, or a table of overrides) over it, then `overrides` ({dotted key: value}, the
@@ -452,11 +494,11 @@ def protocol_config(name, config=None, base_dir: Path = Path("."), where: str = 
         data = config
     else:
         raise ValueError(f"{where} must be a path or a table of overrides, got {config!r}")
-    for k in ("task", "steps"):
+    for k in OWN_KEYS:
         if k in data:
-            raise ValueError(f"{label} key {k!r} is set by the command's own {'tasks' if k == 'task' else 'steps'} setting")
+            raise ValueError(f"{label} key {k!r} is set by the command's own {OWN_KEYS[k]}")
         if any(o == k or o.startswith(f"{k}.") for o in overrides or {}):
-            raise ValueError(f"--set {k}: set by the command's own {'tasks' if k == 'task' else 'steps'} setting")
+            raise ValueError(f"--set {k}: set by the command's own {OWN_KEYS[k]}")
     cfg = config_from_dict(data, base, label)
     if overrides:
         from hpcjax.train.protocol import nested
@@ -574,20 +616,54 @@ def apply_hparams(cfg, hp: dict):
 # ----------------------------------------------------------------------------- values
 
 
-def _count(v, what: str, minimum: int = 1) -> int:
+def _count(v, what: str, minimum: int = 1, maximum: int = INT32_MAX) -> int:
+    """An integer flag or key in [minimum, maximum] (default: what the compiled program's int32
+    counters hold)."""
     if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
         raise ValueError(f"{what} must be an integer >= {minimum}, got {v!r}")
+    if v > maximum:
+        raise ValueError(f"{what} {v} is too large: at most {maximum}" + (" (an int32 count)" if maximum == INT32_MAX else ""))
     return v
+
+
+def _divisors(n: int) -> list[int]:
+    """The divisors of n, ascending, by trial division up to sqrt(n) (n <= INT32_MAX: 46341 tries)."""
+    small = [d for d in range(1, math.isqrt(n) + 1) if n % d == 0]
+    return sorted(set(small + [n // d for d in small]))
 
 
 def _chunk(chunk, steps: int, what: str, steps_what: str) -> int:
     """A chunk length the user gave: it must divide the steps (every chunk has one length)."""
     chunk = _count(chunk, what)
     if steps % chunk:
-        fits = [d for d in range(1, steps + 1) if steps % d == 0 and d <= max(chunk, 1)]
+        fit = max(d for d in _divisors(steps) if d <= chunk)
         raise ValueError(f"{what} {chunk} must divide {steps_what} {steps} (every chunk has the same length); "
-                         f"e.g. {what} {fits[-1]}")
+                         f"e.g. {what} {fit}")
     return chunk
+
+
+# Bytes of one learning (or evaluation) step's records per trial: the fields of
+# hpcjax.train.trial.Record (tests/test_hostile.py compares it with a run's records.npz).
+RECORD_BYTES = 560
+
+
+def machine_memory() -> int:
+    """Bytes of physical memory of this machine."""
+    import os
+
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def check_records_memory(trials: int, steps: int, eval_steps: int, what: str) -> None:
+    """Refuse a batch whose records (trials x (steps + eval_steps) x RECORD_BYTES: held whole
+    on the device, then on the host and written as one npz) would take more than half the
+    machine's memory; `what` names the flags or keys that set the sizes."""
+    need = trials * (steps + eval_steps) * RECORD_BYTES
+    bound = machine_memory() // 2
+    if need > bound:
+        raise ValueError(f"{what}: the records would take {need / 1e9:.3g} GB ({trials} trial(s) x {steps + eval_steps} "
+                         f"steps x {RECORD_BYTES} bytes), more than half this machine's memory ({bound / 1e9:.3g} GB); "
+                         f"use fewer steps or trials")
 
 
 def default_chunk(steps: int, want: int = DEFAULT_CHUNK) -> int:
@@ -657,6 +733,8 @@ def _rows(rows, n: int) -> list[int]:
         bad = [r for r in rows if not 0 <= r < n]
         if bad:
             raise ValueError(f"rows {bad} out of range: the file has rows 0..{n - 1}")
+        if len(set(rows)) < len(rows):
+            raise ValueError(f"rows {rows} list a row twice (the same trial twice)")
         return list(rows)
     raise ValueError(f"rows must be 'A:B', 'A,B,C' or a list of integers, got {rows!r}")
 
@@ -731,6 +809,8 @@ def for_train(*, algo: str, task: str, impedances, rows=None, seeds: int = 4, se
         picked = _rows(rows, len(table))
     except ValueError as e:
         raise ValueError(f"--rows: {e} ({impedances})") from None
+    check_records_memory(seeds * len(picked), steps, eval_steps,
+                         f"--seeds {seeds} x --rows ({len(picked)}) x (--steps {steps} + --eval-steps {eval_steps})")
     imp = ImpedanceSet(file=Path(impedances), rows=picked, table=table[picked], name=str(impedances))
     if protocol not in ("authors", "engine-v1"):
         raise ValueError(f"--protocol {protocol!r}; valid: authors, engine-v1")
@@ -783,9 +863,14 @@ def for_sweep(data, base_dir: Path = Path("."), name: str = "sweep", overrides=N
     if not isinstance(grid_in, dict):
         raise ValueError("sweep: 'grid' must be a table of key = [values]")
     grid = {k: _grid_values(k, check_key(cfg, k, algos), v) for k, v in flatten(grid_in).items()}
-    for vcfg in variants.values():
-        for k in grid:
-            check_key(vcfg, k, algos)
+    setters = {k: "grid" for k in grid}  # a --set key that the grid or a variant also sets: theirs would win
+    for n, over in (data.get("variants") or {}).items():
+        setters.update({k: f"variants.{n}" for k in flatten(over)} if isinstance(over, dict) else {})
+    for o in overrides or {}:
+        for k, where in setters.items():
+            if o == k or k.startswith(f"{o}.") or o.startswith(f"{k}."):
+                raise ValueError(f"--set {o}: the sweep's {where} sets {k} too, so --set would be ignored; "
+                                 f"change it in the sweep file")
     if grid:  # each point within its config's relations (conv_min <= conv_window, ...)
         keys = list(grid)
         for vals in itertools.product(*(list(grid[k]) for k in keys)):
@@ -796,6 +881,10 @@ def for_sweep(data, base_dir: Path = Path("."), name: str = "sweep", overrides=N
     nm = data.get("name", name)
     if not isinstance(nm, str) or not nm:
         raise ValueError("sweep: 'name' must be a non-empty string")
+    n_points = math.prod(len(v) for v in grid.values())
+    check_records_memory(n_points * len(seeds) * sum(len(i.rows) for i in impedances), steps, eval_steps,
+                         f"sweep: {n_points} grid point(s) x {len(seeds)} seed(s) x "
+                         f"{sum(len(i.rows) for i in impedances)} impedance row(s) x ('steps' {steps} + 'eval_steps' {eval_steps})")
     if variants:
         groups = [Group(f"{v}-{a}-{t}", a, t, v) for v in variants for a in algos for t in tasks]
     else:
@@ -821,9 +910,9 @@ def _variants(v, cfg) -> dict:
         if not isinstance(over, dict):
             raise ValueError(f"sweep: variants.{name} must be a table of config keys")
         flat = flatten(over)
-        for k in ("task", "steps"):
+        for k in OWN_KEYS:
             if k in flat:
-                raise ValueError(f"sweep: variants.{name}.{k}: set by the sweep's own {'tasks' if k == 'task' else 'steps'} key")
+                raise ValueError(f"sweep: variants.{name}.{k}: set by the sweep's own {'tasks' if k == 'task' else k} key")
         out[name] = config_from_dict(protocols.nested(flat), cfg, f"sweep: variants.{name}")
     return out
 
@@ -882,8 +971,12 @@ def for_protocol(path, overrides=None) -> Spec:
     bench = _check_section(data["benchmark"], "benchmark", path)
     rel = _check_section(data["reliability"], "reliability", path) if "reliability" in data else None
     for k in ("seeds", "steps", "eval_steps"):
-        if tr[k] < 1:
-            raise ValueError(f"{path}: [trials].{k} must be >= 1, got {tr[k]}")
+        _count(tr[k], f"{path}: [trials].{k}")
+    for k in ("chunk", "seed0", "eval_seeds"):
+        if k in tr:
+            _count(tr[k], f"{path}: [trials].{k}", minimum=0)
+    if tr.get("seed0", 0) + tr["seeds"] > 2**32:
+        raise ValueError(f"{path}: [trials].seed0 + seeds: seeds must lie in 0 .. 2**32 - 1")
     eval_seeds = tr.get("eval_seeds", tr["seeds"])
     if not 1 <= eval_seeds <= tr["seeds"]:
         raise ValueError(f"{path}: [trials].eval_seeds must be within 1..seeds ({tr['seeds']}), got {eval_seeds}")
@@ -912,6 +1005,9 @@ def for_protocol(path, overrides=None) -> Spec:
             f"relative to that file's folder). The paper's ±10 % set is not part of this project; it is read from "
             f"shared/reference beside it. For a run on the project's own set use `hpcjax reproduce --quick`.")
     imp = impedance_set(imp_path, tr.get("rows"), name=tr["impedances"])
+    check_records_memory(tr["seeds"] * len(imp.rows), tr["steps"], tr["eval_steps"],
+                         f"{path}: [trials].seeds {tr['seeds']} x rows ({len(imp.rows)}) x "
+                         f"(steps {tr['steps']} + eval_steps {tr['eval_steps']})")
     cfg = protocol_config(tr.get("protocol", "authors"), tr.get("config"), base, "[trials].config", overrides)
     if cfg.score == "authors" and tr["eval_steps"] < 10:
         raise ValueError(f"{path}: the protocol reads success from the evaluation pass (score = 'authors'); "
