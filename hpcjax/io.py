@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import csv
+import errno
 import json
 import os
+import stat
 import tempfile
 from pathlib import Path
 
@@ -12,13 +14,55 @@ import numpy as np
 from hpcjax.control import fsic
 
 
+def not_a_regular_file(path) -> str | None:
+    """Why `path` must not be replaced by a write (None: a regular file or a new path). A
+    rename over a symlink replaces the link, over a device or FIFO the node itself."""
+    try:
+        st = os.lstat(path)
+    except OSError:  # absent, or a parent that is a file or a loop: the write itself says which
+        return None
+    if stat.S_ISLNK(st.st_mode):
+        return "is a symbolic link (hpcjax writes regular files only; it would replace the link)"
+    if not stat.S_ISREG(st.st_mode):
+        kind = {stat.S_IFCHR: "a character device", stat.S_IFBLK: "a block device", stat.S_IFIFO: "a FIFO",
+                stat.S_IFSOCK: "a socket", stat.S_IFDIR: "a folder"}.get(stat.S_IFMT(st.st_mode), "not a regular file")
+        return f"is {kind}, not a regular file"
+    return None
+
+
+def _name_max(folder: Path) -> int:
+    try:
+        return os.pathconf(folder, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        return 255
+
+
+def _too_long(path: Path) -> str | None:
+    """Why a new path's name cannot exist (a component longer than the file system allows)."""
+    probe = path
+    while not os.path.lexists(probe) and probe != probe.parent:
+        probe = probe.parent
+    limit = _name_max(probe if probe.is_dir() else probe.parent)
+    for part in path.parts:
+        if len(os.fsencode(part)) > limit:
+            return f"file name too long ({len(os.fsencode(part))} bytes, the file system allows {limit}): {part[:40]}..."
+    return None
+
+
 def atomic_write_bytes(path, data: bytes) -> None:
     """Write to a temporary file beside `path`, fsync, then rename over it: a reader never
-    sees a half-written file and a crash never destroys the previous version."""
+    sees a half-written file and a crash never destroys the previous version. Only a regular
+    file or a new path is replaced (OSError naming the path otherwise: a symlink, a device)."""
     path = Path(path)
+    why = not_a_regular_file(path)
+    if why:
+        raise OSError(errno.EEXIST, why, str(path))
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        # the temporary name fits where the final one fits (NAME_MAX), so a long name is not
+        # refused for its temporary file's sake
+        stem = path.name[:max(1, _name_max(path.parent) - 16)]
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{stem}.", suffix=".tmp")
     except OSError as e:  # name the file we meant to write, not a temporary one
         raise OSError(e.errno, e.strerror, str(path)) from e
     try:
@@ -38,11 +82,25 @@ def atomic_write_bytes(path, data: bytes) -> None:
         raise
 
 
+def check_path_name(path, what: str) -> Path:
+    """Refuse a path that cannot name a file here, with the reason (the OS would say "File
+    exists" or "File name too long" only when writing): a component longer than the file
+    system allows, a broken symbolic link or a symlink loop on the way."""
+    path = Path(path).expanduser()
+    long = _too_long(path)
+    if long:
+        raise ValueError(f"{what} {path}: {long}")
+    for p in [path, *path.parents]:
+        if p.is_symlink() and not p.exists():
+            raise ValueError(f"{what} {path}: {'' if p == path else f'{p} '}is a broken symbolic link or a symlink loop")
+    return path
+
+
 def check_writable(path, what: str, folder: bool = False) -> Path:
     """Refuse, before anything is computed, an output that cannot be written: ValueError naming
     the option and the path. A file's folder must exist and be writable; a folder (folder=True)
     may not exist yet, but its nearest existing ancestor must be a writable folder."""
-    path = Path(path).expanduser()
+    path = check_path_name(path, what)
     if folder:
         if path.exists() and not path.is_dir():
             raise ValueError(f"{what} {path}: is a file, not a folder")
@@ -54,6 +112,9 @@ def check_writable(path, what: str, folder: bool = False) -> Path:
     else:
         if path.is_dir():
             raise ValueError(f"{what} {path}: is a folder, not a file")
+        why = not_a_regular_file(path)
+        if why:
+            raise ValueError(f"{what} {path}: {why}")
         probe = path.parent
         if not probe.is_dir():
             raise ValueError(f"{what} {path}: folder {probe} does not exist")
@@ -130,7 +191,7 @@ def read_impedance_csv(path) -> np.ndarray:
     if not path.is_file():
         raise ValueError(f"impedance file not found: {path}")
     try:
-        with open(path, newline="") as f:
+        with open(path, newline="", encoding="utf-8-sig") as f:  # a byte-order mark (Excel's UTF-8) is no column name
             lines = list(csv.reader(f))
     except OSError as e:
         raise ValueError(f"cannot read {path}: {e.strerror}") from None

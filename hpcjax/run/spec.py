@@ -236,13 +236,14 @@ class Range:
 
     def text(self) -> str:
         kind = "an integer " if self.integer else ""
+        num = lambda x: str(int(x)) if self.integer else f"{x:g}"  # a count's bound in full: 2147483647
         if self.lo == -math.inf and self.hi == math.inf:
             return kind.strip() or "finite"
         if self.hi == math.inf:
-            return f"{kind}{'>' if self.lo_open else '>='} {self.lo:g}"
+            return f"{kind}{'>' if self.lo_open else '>='} {num(self.lo)}"
         if self.lo == -math.inf:
-            return f"{kind}{'<' if self.hi_open else '<='} {self.hi:g}"
-        return f"{kind}in {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}{')' if self.hi_open else ']'}"
+            return f"{kind}{'<' if self.hi_open else '<='} {num(self.hi)}"
+        return f"{kind}in {'(' if self.lo_open else '['}{num(self.lo)}, {num(self.hi)}{')' if self.hi_open else ']'}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -438,7 +439,7 @@ def _read_table(path: Path, what: str) -> dict:
     if not path.is_file():
         raise ValueError(f"{what} not found: {path}")
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not part of the table
         data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: malformed {what} ({e})") from None

@@ -166,6 +166,7 @@ class RunStore:
         """The groups to run; every folder checked against the spec (nothing written)."""
         import jax
 
+        io.check_path_name(self.out, "--out")
         if jax.process_count() > 1:
             raise ValueError("train and reproduce run in one process; use `hpcjax sweep` over several")
         if self.spec.layout == "studies":  # a reproduction always continues what it finds
@@ -248,6 +249,7 @@ class SweepStore:
 
     def check(self, resume: bool) -> list | None:
         """The groups to run (None: the sweep is finished); the layout a resume must keep."""
+        io.check_path_name(self.out, "--out")
         want = {"spec": self.spec.to_dict()}
         finished = (self.out / "summary.json").exists()
         old = guard(self.meta_path, want, resume=resume, finished=finished, what="sweep", differ="a different sweep",
