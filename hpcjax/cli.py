@@ -190,6 +190,36 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     print(f"hpcjax: warning: {message}", file=file or sys.stderr, flush=True)
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised in the main thread like Ctrl-C's KeyboardInterrupt, so a run
+    stops where Ctrl-C would (between atomic writes: the folder resumes) and exits 128 + signal."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated(signum)
+
+
+def _signal_handlers() -> dict:
+    """SIGTERM and SIGHUP stop the command as Ctrl-C does; {signal: previous handler}. A signal
+    inherited as ignored stays ignored (nohup; SIGINT of a script's background job, which the
+    shell ignores so that Ctrl-C stops only the foreground): that is the caller's choice, and
+    SIGTERM still stops such a job cleanly."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    old = {}
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        if signal.getsignal(sig) == signal.SIG_DFL:
+            old[sig] = signal.signal(sig, _raise_terminated)
+    return old
+
+
 def main(argv=None) -> int:
     """The command line. Every input or environment problem ends in one line on stderr and exit
     code 2 (an OSError: "cannot write PATH: reason"), Ctrl-C in exit code 130; HPCJAX_DEBUG=1
@@ -217,14 +247,16 @@ def main(argv=None) -> int:
     shown = warnings.showwarning
     if not debug:
         warnings.showwarning = _one_line_warning
+    handlers = _signal_handlers()
     try:
         return args.run(args)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
         if debug:
             traceback.print_exc()
         after = _AFTER_INTERRUPT.get(args.command)
-        print(f"{name}: interrupted" + (f"; {after}" if after else ""), file=sys.stderr, flush=True)
-        return 130
+        how = "interrupted" if not isinstance(e, Terminated) else f"stopped by {_signal_name(e.signum)}"
+        print(f"{name}: {how}" + (f"; {after}" if after else ""), file=sys.stderr, flush=True)
+        return 130 if not isinstance(e, Terminated) else 128 + e.signum
     except (ValueError, provenance.MJXVersionError) as e:
         if debug:
             traceback.print_exc()
@@ -238,6 +270,16 @@ def main(argv=None) -> int:
         return 2
     finally:
         warnings.showwarning = shown
+        import signal
+
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
+
+
+def _signal_name(signum: int) -> str:
+    import signal
+
+    return signal.Signals(signum).name
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from pathlib import Path
 
 # shorthand flags of the learning commands: `--backend X` is `--set sim.backend=X`, and so on;
@@ -101,6 +102,19 @@ def report_table(runs: dict, prefix: str = "train") -> str:
     return "\n".join(lines)
 
 
+def _unique_names(folders) -> list[str]:
+    """Each folder's label: the shortest end of its path, at least `least` parts, that no other
+    folder shares (A/run and B/run; a reproduction's study: repro/level_cmarl)."""
+    parts = [Path(os.path.abspath(d)).parts for d, _ in folders]
+    names = []
+    for p, (_, least) in zip(parts, folders):
+        k = min(least, len(p))
+        while k < len(p) and sum(q[-k:] == p[-k:] for q in parts) > 1:
+            k += 1
+        names.append("/".join(p[-k:]))
+    return names
+
+
 def _report(args) -> int:
     from hpcjax import io
     from hpcjax.report import curves
@@ -111,16 +125,23 @@ def _report(args) -> int:
 
     runs, written = {}, []
     folders = []
+    seen = {}
     for d in map(Path, args.runs):  # a reproduction gives one run per study
+        if d.resolve() in seen:
+            raise ValueError(f"{d}: named twice (as {seen[d.resolve()]} too)")
+        seen[d.resolve()] = d
         kind = tables.kind_of(d)
-        folders += [(s, f"{d.name}/{s.name}") for s in tables.study_folders(d)] if kind == "reproduce" else [(d, None)]
+        folders += [(s, 2) for s in tables.study_folders(d)] if kind == "reproduce" else [(d, 1)]
         if kind == "reproduce" and not tables.study_folders(d):
             print(f"{d}: reproduction with no study started yet")
+    names = _unique_names(folders)
+    folders = [(d, names[i]) for i, (d, _) in enumerate(folders)]
     for d, label in folders:  # a sweep folder gives one run per group and hyper-parameter point
         if not (d / "summary.json").exists() and (d / "metrics.csv").is_file():  # still running (or killed)
             from hpcjax.report import progress
 
-            png = (Path(args.out) if args.out else d) / f"progress_{d.name}.png"
+            clash = sum(f.name == d.name for f, _ in folders) > 1  # two unfinished runs named alike: both kept
+            png = (Path(args.out) if args.out else d) / f"progress_{label.replace('/', '_') if clash else d.name}.png"
             last = max(r["step"] for r in progress.read(d / "metrics.csv"))
             written.append(progress.plot(d / "metrics.csv", png,
                                          f"{d.name}, unfinished: metrics of each finished chunk up to step {last}"))
@@ -129,8 +150,8 @@ def _report(args) -> int:
         if not (d / "summary.json").exists() and not (d / "sweep.json").exists():
             print(f"{d}: no finished chunk yet (neither metrics.csv nor summary.json); nothing to draw")
             continue
-        found = results.report_runs(d)
-        runs.update({label: v for v in found.values()} if label and len(found) == 1 else found)
+        found = results.report_runs(d, name=label)
+        runs.update(found)
     if not runs:
         if not written:
             raise ValueError(f"nothing to report yet in {', '.join(args.runs)}: no run has finished a chunk")

@@ -197,9 +197,9 @@ def _config(folder, table) -> Path:
     ({"learn": {"lr_critic": -0.1}}, ["learn.lr_critic", ">= 0"]),
     ({"learn": {"action_bounds": [[-0.1, 0.01, 0.02]] * 4}}, ["learn.action_bounds", ">= 0"]),
     ({"k_max_factor": -1}, ["k_max_factor", "> 0"]),
-    ({"sim": {"substeps": -1}}, ["sim.substeps", ">= 1"]),
+    ({"sim": {"substeps": -1}}, ["sim.substeps", "[1, 100]"]),
     ({"sim": {"substeps": 0}}, ["sim.substeps"]),
-    ({"sim": {"duration": -1}}, ["sim.duration", "> 0"]),
+    ({"sim": {"duration": -1}}, ["sim.duration", "(0, 600]"]),
     ({"conv_min": 11}, ["conv_min", "conv_window"]),
     ({"learn": {"gamma": "0.9"}}, ["learn.gamma", "numeric"]),
     ({"explore": 1}, ["explore", "true or false"]),
@@ -328,7 +328,7 @@ def test_sim_flags_override_the_config_file(tmp_path):
 
 
 @pytest.mark.parametrize("argv, names", [
-    (["--substeps", "-1"], ["--substeps -1", ">= 1"]),  # ran and printed numbers
+    (["--substeps", "-1"], ["--substeps -1", "[1, 100]"]),  # ran and printed numbers
     (["--substeps", "0"], ["--substeps 0"]),  # was a traceback
     (["--human-action", "abc"], ["--human-action", "'abc'"]),
     (["--human-action", "nan"], ["--human-action"]),

@@ -8,7 +8,11 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from pathlib import Path
+
+from hpcjax.run.lock import NAME as LOCK
+from hpcjax.run.lock import FolderLock
 
 __all__ = ["execute"]
 
@@ -18,23 +22,23 @@ def _watch(bar, metrics_csv, group: str):
     metrics.csv (and to TensorBoard when tensorboardX is installed: hpcjax[tensorboard])."""
     from hpcjax.run import store
 
-    tb = None
-    if metrics_csv is not None:
-        try:
-            from tensorboardX import SummaryWriter
-        except ImportError:
-            pass
-        else:
-            tb = SummaryWriter(str(metrics_csv.parent / "tensorboard"))
+    tb = []  # the writer, made at the first metrics (a run refused before its first chunk leaves no events file)
 
     def progress_fn(evals: int, m: dict):
         bar(evals, m)
         if metrics_csv is not None and m.get("metrics"):
             store.append_metrics(metrics_csv, group, m["chunk"], m["step"], m["metrics"])
-            if tb is not None:
+            if not tb:
+                try:
+                    from tensorboardX import SummaryWriter
+                except ImportError:
+                    tb.append(None)
+                else:
+                    tb.append(SummaryWriter(str(metrics_csv.parent / "tensorboard")))
+            if tb[0] is not None:
                 for name, v in m["metrics"].items():
-                    tb.add_scalar(f"{group}/{name}", v["mean"], m["step"])
-                tb.flush()
+                    tb[0].add_scalar(f"{group}/{name}", v["mean"], m["step"])
+                tb[0].flush()
 
     return progress_fn
 
@@ -42,23 +46,46 @@ def _watch(bar, metrics_csv, group: str):
 def execute(spec, out, *, resume: bool = False, progress: bool = True, devices_per_process: int | None = None,
             log=print) -> dict | None:
     """Run (or continue) every unfinished group of `spec` into `out`; every process of a
-    jax.distributed job calls this. Everything is checked before anything is written.
+    jax.distributed job calls this. Everything is checked before anything is written, and
+    one process at a time writes `out` (hpcjax.run.lock; a second is refused, naming the first).
 
     Returns {"groups": {id: summary}, "timing": {id: {...}}, "skipped": [ids finished earlier]}
     for the run and studies layouts; for a sweep its merged summary on process 0 (None on the
     other processes, or when it was finished before)."""
     import jax
 
-    from hpcjax.learn import registry
-    from hpcjax.run import engine, results, store
-    from hpcjax.scale import devices, distributed
-    from hpcjax.sim import model, tasks
+    from hpcjax.run import store
+    from hpcjax.scale import devices
 
     out = Path(out)
     mesh = devices.process_mesh(devices_per_process)
     layout = {"processes": jax.process_count(), "devices": mesh.size}
     st = store.open_store(spec, out, layout)
     todo = st.check(resume)
+    sweep = spec.layout == "sweep"
+    held = None
+    if todo or (sweep and todo is not None):  # one writer per folder, to the end (the kernel releases it if we die)
+        p = jax.process_index()
+        held = FolderLock(out, {"run": "run", "studies": "reproduction", "sweep": "sweep"}[spec.layout],
+                          LOCK if p == 0 else f"{LOCK}.{p}").acquire()
+        with warnings.catch_warnings():  # checked again under the lock (another process may have begun);
+            warnings.simplefilter("ignore")  # its warnings were given by the first check
+            todo = st.check(resume)
+    try:
+        return _execute(spec, out, st, todo, mesh, layout, resume=resume, progress=progress, log=log)
+    finally:
+        if held is not None:
+            held.release()
+
+
+def _execute(spec, out, st, todo, mesh, layout, *, resume, progress, log):
+    import jax
+
+    from hpcjax.learn import registry
+    from hpcjax.run import engine, results
+    from hpcjax.scale import distributed
+    from hpcjax.sim import model, tasks
+
     sweep = spec.layout == "sweep"
     if sweep:
         distributed.barrier("hpcjax-sweep-checked")  # no process writes before all have checked

@@ -292,13 +292,16 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
         jax.block_until_ready(records)
         dt = time.perf_counter() - t0 - (compiling() - c0)  # compaction's smaller batches compile in the loop
         t_run += dt
-        if ckpt is not None and ((c + 1) % checkpoint_every == 0 or c + 1 == n_chunks):
-            ckpt.save(c + 1, {"state": state, "records": records})
+        # the chunk's metrics (metrics.csv) before its checkpoint: a run stopped between the two
+        # resumes from the checkpoint before and writes the same rows again; the other order
+        # lost the rows of a chunk whose checkpoint had committed
         if progress_fn is not None:
             progress_fn(chunk * n_local, {"evals_per_s": chunk * n_local / max(dt, 1e-9), "compile_s": compile_s,
                                           "chunk": c + 1, "step": (c + 1) * chunk, "trials": n_local,
                                           "walking_lanes": lanes,
                                           "metrics": _chunk_metrics(rec, state, n)})
+        if ckpt is not None and ((c + 1) % checkpoint_every == 0 or c + 1 == n_chunks):
+            ckpt.save(c + 1, {"state": state, "records": records})
     if ckpt is not None:
         ckpt.close()
     ev, t_eval = None, 0.0

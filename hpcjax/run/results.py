@@ -137,16 +137,18 @@ def _check_run_summary(path, summ) -> dict:
     return summ
 
 
-def report_runs(d) -> dict:
+def report_runs(d, name: str | None = None) -> dict:
     """A finished run or sweep folder as `hpcjax report` reads it: {label: (summary in the run
-    format, records)}; a sweep gives one entry per group and hyper-parameter point. A summary
-    that is not what a run or sweep writes is refused by path and key."""
+    format, records)}; a sweep gives one entry per group and hyper-parameter point. Labels
+    begin with `name` (default: the folder's name). A summary that is not what a run or sweep
+    writes is refused by path and key."""
     d = Path(d)
+    name = name or d.name
     path = d / "summary.json"
     if not d.is_dir():
         raise ValueError(f"{d}: no such run folder")
     if not (d / "sweep.json").is_file():
-        return {d.name: (_check_run_summary(path, io.read_summary(d)), store.load_records(d / "records.npz"))}
+        return {name: (_check_run_summary(path, io.read_summary(d)), store.load_records(d / "records.npz"))}
     summ = io.read_summary(d, "sweep")
     if not isinstance(summ, dict) or not isinstance(summ.get("groups"), dict):
         raise ValueError(f"{path}: not a sweep summary (no 'groups')")
@@ -162,7 +164,7 @@ def report_runs(d) -> dict:
                 if split in p:
                     _check_part(path, f"groups.{gid}.points[{i}].{split}", p[split])
             mask = rec["point"] == i
-            label = f"{d.name}:{gid}" + (f" {p['label']}" if p.get("label") else "")
+            label = f"{name}:{gid}" + (f" {p['label']}" if p.get("label") else "")
             part = {k: p[k] for k in ("train", "eval") if k in p}
             runs[label] = ({g["algo"]: {**part, "task": g["task"]}}, {k: v[mask] for k, v in rec.items()})
     return runs

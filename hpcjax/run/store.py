@@ -87,8 +87,10 @@ def write_json(path, obj) -> None:
 
 def _own_leftovers(folder: Path) -> bool:
     """Only what a run killed while writing its settings file leaves (an atomic write's
-    hidden temporary file)."""
-    return all(p.name.startswith(".") and p.name.endswith(".tmp") for p in folder.iterdir())
+    hidden temporary file, the folder's lock file)."""
+    from hpcjax.run import lock
+
+    return all((p.name.startswith(".") and p.name.endswith(".tmp")) or lock.is_lock_file(p.name) for p in folder.iterdir())
 
 
 def guard(meta_path: Path, want: dict, *, resume: bool, finished: bool = False, what: str = "run",
