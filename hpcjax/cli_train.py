@@ -126,10 +126,11 @@ def _report(args) -> int:
     runs, written = {}, []
     folders = []
     seen = {}
-    for d in map(Path, args.runs):  # a reproduction gives one run per study
+    for d in map(Path, args.runs):
         if d.resolve() in seen:
             raise ValueError(f"{d}: named twice (as {seen[d.resolve()]} too)")
         seen[d.resolve()] = d
+    for d in map(Path, args.runs):  # a reproduction gives one run per study
         kind = tables.kind_of(d)
         folders += [(s, 2) for s in tables.study_folders(d)] if kind == "reproduce" else [(d, 1)]
         if kind == "reproduce" and not tables.study_folders(d):

@@ -257,7 +257,6 @@ class Choice:
 # program and the machine can hold, so that a typo (1e20) is refused by name instead of
 # failing inside JAX, wrapping in int32 or filling the memory.
 INT32_MAX = 2**31 - 1  # a count the compiled program holds or compares as int32 (the step counter)
-FLOAT_INT = 2**53  # a count used on the host only: exact in float64, where ranges are checked
 MAX_TICKS = 10**6  # 1 ms ticks of one walk (sim.duration / sim.tick): its trace is held per trial
 MAX_SUBSTEPS = 100  # physics steps per tick are unrolled into the compiled tick (100: a 10 us step)
 MAX_EPOCHS = 10**6  # dHDP's gradient steps per phase and learning step (an int32 while-loop counter)
@@ -323,7 +322,7 @@ RANGES = {
     "state_scale": GT0, "in_band_rule": RULE, "in_band_scale": GE0, "step_band": upto(MAX_LENGTH, lo_open=False),
     "update_on_failure": FLAG,
     "score": RULE, "conv_window": count(MAX_WINDOW), "conv_min": count(MAX_WINDOW), "stop_on_convergence": FLAG,
-    "compact": FLAG, "compact_policy": Choice(("cost", "eager")), "compact_min_saving": count(FLOAT_INT),
+    "compact": FLAG, "compact_policy": Choice(("cost", "eager")), "compact_min_saving": COUNT,
     "sensor_noise": FLAG, "explore": FLAG, "learn_enabled": FLAG, "stance_bound": upto(MAX_DURATION),
     "step_bound": upto(MAX_LENGTH), "reset_all_after": COUNT, "quick_fail_steps": COUNT, "reinit_after": COUNT,
     "k_max_factor": GT0,
@@ -798,7 +797,7 @@ def for_train(*, algo: str, task: str, impedances, rows=None, seeds: int = 4, se
     registry.get(algo)
     tasks.get(task)
     seeds = _count(seeds, "--seeds")
-    seed0 = _count(seed0, "--seed0", minimum=0)
+    seed0 = _count(seed0, "--seed0", minimum=0, maximum=2**32 - 1)
     if seed0 + seeds > 2**32:
         raise ValueError(f"--seed0 {seed0} --seeds {seeds}: seeds must lie in 0 .. 2**32 - 1")
     steps = _count(steps, "--steps")
@@ -975,7 +974,7 @@ def for_protocol(path, overrides=None) -> Spec:
         _count(tr[k], f"{path}: [trials].{k}")
     for k in ("chunk", "seed0", "eval_seeds"):
         if k in tr:
-            _count(tr[k], f"{path}: [trials].{k}", minimum=0)
+            _count(tr[k], f"{path}: [trials].{k}", minimum=0, maximum=2**32 - 1 if k == "seed0" else INT32_MAX)
     if tr.get("seed0", 0) + tr["seeds"] > 2**32:
         raise ValueError(f"{path}: [trials].seed0 + seeds: seeds must lie in 0 .. 2**32 - 1")
     eval_seeds = tr.get("eval_seeds", tr["seeds"])
