@@ -16,7 +16,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -483,27 +482,112 @@ def test_corrupt_checkpoint_falls_back_with_one_warning_line(finished, tmp_path,
     assert_same_records(records(run), records(finished))
 
 
-def test_ctrl_c_exits_130_and_the_run_resumes(finished, tmp_path, capsys):
-    """SIGINT (Ctrl-C) in a real run: exit 130, one line, no traceback; the run then resumes to
-    the uninterrupted result."""
-    out = tmp_path / "run"
+# The child of the signal tests: `hpcjax train`, held after its first chunk's metrics (before
+# that chunk's checkpoint) until the test has sent its signal, so the signal lands at a known
+# point in Python, never inside a compilation, and the test waits for an event (the line
+# "held"), never for a time.
+HELD = """
+import signal, sys
+# the dispositions set here, not inherited from pytest (which may itself run as a script's
+# background job, with SIGINT ignored): SIGINT as argv[1] says, SIGTERM and SIGHUP default
+signal.signal(signal.SIGINT, signal.SIG_IGN if sys.argv[1] == "ignored" else signal.default_int_handler)
+for sig in (signal.SIGTERM, signal.SIGHUP):
+    signal.signal(sig, signal.SIG_DFL)
+from hpcjax import cli
+from hpcjax.run import store
+append = store.append_metrics
+def hold_after_first_chunk(path, group, chunk, *rest):
+    append(path, group, chunk, *rest)
+    if chunk == 1:
+        print("held", flush=True)
+        sys.stdin.readline()
+store.append_metrics = hold_after_first_chunk
+sys.exit(cli.main(sys.argv[2:]))
+"""
+
+
+def start_held(argv, sigint="default"):
+    """The child (SIGINT "default" or "ignored"), once it is held."""
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env.pop("HPCJAX_DEBUG", None)
-    p = subprocess.Popen([sys.executable, "-m", "hpcjax.cli", *train(out)], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, env=env)
-    deadline = time.time() + 300
-    # in the chunk loop (a first chunk's metrics written): a SIGINT that lands inside XLA's
-    # compilation is lost by the process (measured: the run then finishes with exit 0)
-    while time.time() < deadline and p.poll() is None and not (out / "metrics.csv").exists():
-        time.sleep(0.02)
-    assert p.poll() is None, p.communicate()
-    p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=300)
-    assert p.returncode == 130, err
-    assert err.strip().splitlines() == ["hpcjax train: interrupted; resume with --resume"], err
+    p = subprocess.Popen([sys.executable, "-c", HELD, sigint, *map(str, argv)], stdin=subprocess.PIPE,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    line = p.stdout.readline()
+    assert line == "held\n", (line, p.communicate())
+    return p
+
+
+@pytest.mark.parametrize("signals, sigint, code, last", [
+    ([signal.SIGINT], "default", 130, "hpcjax train: interrupted; resume with --resume"),
+    # a script's background job inherits SIGINT ignored: it stays ignored (Ctrl-C is meant for
+    # the foreground), and SIGTERM stops the run as Ctrl-C would
+    ([signal.SIGINT, signal.SIGTERM], "ignored", 143, "hpcjax train: stopped by SIGTERM; resume with --resume"),
+    ([signal.SIGHUP], "default", 129, "hpcjax train: stopped by SIGHUP; resume with --resume"),
+    ([signal.SIGKILL], "default", -9, None),
+], ids=["SIGINT", "SIGINT-ignored-SIGTERM", "SIGHUP", "SIGKILL"])
+def test_a_signal_stops_the_run_cleanly_and_it_resumes(finished, tmp_path, capsys, signals, sigint, code, last):
+    """Ctrl-C, SIGTERM, SIGHUP: exit 128 + signal with one line, no traceback; SIGKILL: its
+    lock file is left, and blocks nothing. While the run is alive a second writer is refused,
+    naming its PID. The run then resumes to the uninterrupted result, metrics.csv byte for byte."""
+    out = tmp_path / "run"
+    p = start_held(train(out), sigint)
+    try:
+        before = checksums(out)
+        refused(capsys, train(out, "--resume"), "in use by another hpcjax process", f"PID {p.pid}", folder=out)
+        assert checksums(out) == before
+        for sig in signals:
+            p.send_signal(sig)
+        _, err = p.communicate(timeout=600)
+    finally:
+        p.kill()
+    assert p.returncode == code, err
+    lines = [line for line in err.splitlines() if line.strip() and "eval" not in line]  # no progress bar: --quiet
+    assert "Traceback" not in err and lines == ([last] if last else []), err
     assert not (out / "summary.json").exists()
+    assert (out / ".hpcjax.lock").read_text() == f"{p.pid}\n"  # left behind, stale
+    capsys.readouterr()
     assert run_cli(train(out, "--resume")) == 0
     assert_same_records(records(out), records(finished))
+    assert (out / "metrics.csv").read_bytes() == (finished / "metrics.csv").read_bytes()
+
+
+def test_metrics_survive_a_stop_right_after_a_checkpoint(finished, tmp_path, capsys, monkeypatch):
+    """A stop between a chunk's checkpoint and its metrics row lost the row for good (the
+    resume began after that chunk). Now the row is written first: the resumed run's
+    metrics.csv is byte-identical to the uninterrupted one's."""
+    from hpcjax.run.checkpoint import Checkpointer
+
+    save = Checkpointer.save
+
+    def save_then_stop(self, step, state):
+        save(self, step, state)
+        if step == 1:
+            raise KeyboardInterrupt  # as if Ctrl-C landed just after the checkpoint committed
+
+    out = tmp_path / "run"
+    with monkeypatch.context() as m:
+        m.setattr(Checkpointer, "save", save_then_stop)
+        refused(capsys, train(out), "interrupted; resume with --resume", code=130)
+    assert (out / "metrics.csv").read_text().count("\ncmarl-level,1,") > 0
+    assert run_cli(train(out, "--resume")) == 0
+    assert json.loads((out / "summary.json").read_text())["cmarl"]["timing"]["resumed_from_step"] == 2
+    assert (out / "metrics.csv").read_bytes() == (finished / "metrics.csv").read_bytes()
+    assert_same_records(records(out), records(finished))
+
+
+def test_a_finished_run_keeps_no_lock_and_report_names_same_named_runs_apart(finished, tmp_path, capsys):
+    """The lock is released at the end (a report or a resume of the finished run goes on), and
+    `report A/run B/run` shows both runs (one was dropped: same folder name)."""
+    for name in ("A", "B"):
+        shutil.copytree(finished, tmp_path / name / "run")
+    capsys.readouterr()
+    assert run_cli(["report", tmp_path / "A" / "run", tmp_path / "B" / "run", "--out", tmp_path]) == 0
+    table = capsys.readouterr().out
+    assert "| A/run | cmarl |" in table and "| B/run | cmarl |" in table, table
+    from hpcjax.run.lock import FolderLock
+
+    with FolderLock(finished):  # free: the run that wrote it has ended
+        pass
 
 
 # ----------------------------------------------------------------------------- sweeps: divergence, a damaged shard
