@@ -50,7 +50,8 @@ def _simulate(args) -> int:
     substeps = specs.RANGES["sim.substeps"]
     if not substeps.ok(args.substeps):
         raise UsageError(f"--substeps {args.substeps}: must be {substeps.text()} (physics steps per 1 ms tick)")
-    for path, what in ((args.trace_csv, "--trace-csv"), (args.plot, "--plot")):
+    for path, what in ((args.trace_csv, "--trace-csv"), (args.plot, "--plot"), (args.animate, "--animate"),
+                       (args.render, "--render")):
         if path:
             io.check_writable(path, what)
     if not (math.isfinite(args.fps) and args.fps > 0 and math.isfinite(args.speed) and args.speed > 0):

@@ -717,3 +717,13 @@ def test_invalid_gait_features_are_null_and_json_survives_a_failed_write(tmp_pat
     assert all(v is None for v in d["peak_error_deg"].values()) and all(v is None for v in d["duration_error"].values())
     assert d["symmetry_index"] == {"stance": None, "step": None}
     assert set(d["status"].values()) == {-1} and set(d["cost"].values()) == {1.0}
+
+
+def test_the_records_memory_estimate_is_a_runs(finished):
+    """spec.RECORD_BYTES (the records' memory bound, checked before anything runs) is what a
+    learning or evaluation step of one trial holds in records.npz."""
+    rec = records(finished)
+    for split in ("train", "eval"):
+        arrays = [v for k, v in rec.items() if k.startswith(f"{split}_")]
+        trials, steps = rec[f"{split}_valid"].shape[:2]
+        assert sum(a.nbytes for a in arrays) == specs.RECORD_BYTES * trials * steps, split

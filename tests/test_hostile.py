@@ -145,7 +145,7 @@ def test_ticks_per_walk_are_bounded_by_their_product():
     ("--chunk", "2147483648", ["--chunk", "2147483647"]),
     ("--seeds", "4294967297", ["--seeds", "2147483647"]),
     ("--seed0", "4294967296", ["--seed0", "4294967295"]),
-    ("--steps", "100000000", ["--steps 100000000", "56 GB", "half this machine's memory (8 GB)"]),  # was 9.6 GB allocated
+    ("--steps", "100000000", ["--steps 100000000", "56.9 GB", "half this machine's memory (8 GB)"]),  # was 9.6 GB allocated
     ("--eval-steps", "100000000", ["--eval-steps 100000000", "half this machine's memory"]),
     ("--seeds", "5000000", ["--seeds 5000000", "half this machine's memory"]),
     ("--rows", "0,0,0", ["--rows", "'0,0,0'", "twice"]),
@@ -231,6 +231,16 @@ def test_sweep_values_are_bounded(tmp_path, capsys, over, names):
 def test_protocol_values_are_bounded(tmp_path, capsys, over, names):
     out = tmp_path / "repro"
     refused(capsys, ["reproduce", "--config", protocol_file(tmp_path, **over), "--out", out], *names, folder=out)
+
+
+@pytest.mark.parametrize("algo", ["coma", "cmarl"])
+def test_a_learner_minimum_is_refused_before_config_json(tmp_path, capsys, algo):
+    """learn.coma_samples = 1 passed the ranges and failed when COMA's program was traced,
+    after config.json was written; now refused first, for every algorithm (one table)."""
+    out = tmp_path / "run"
+    argv = train(out, "--set", "learn.coma_samples=1")
+    argv[argv.index("--algo") + 1] = algo
+    refused(capsys, argv, "learn.coma_samples", "[2, 1024]", folder=out)
 
 
 def test_the_memory_estimate_scales_with_the_machine(monkeypatch):
@@ -319,8 +329,13 @@ def lstats(folder) -> dict:
     ("fifo.csv", ["a FIFO"]),
     ("loop", ["symlink loop"]),
 ])
-@pytest.mark.parametrize("flag", ["--trace-csv", "--plot"])
+@pytest.mark.parametrize("flag", ["--trace-csv", "--plot", "--animate", "--render"])
 def test_simulate_outputs_must_be_regular_files(nodes, capsys, name, names, flag):
+    if flag in ("--animate", "--render"):  # a name with the suffix they write
+        (nodes / "link.gif").symlink_to(nodes / "target.csv")
+        (nodes / "dangling.gif").symlink_to(nodes / "nowhere.gif")
+        os.mkfifo(nodes / "fifo.gif")
+        name = name.replace(".csv", ".gif")
     before = lstats(nodes)
     refused(capsys, ["simulate", "--json", flag, nodes / name], flag, *names)
     assert lstats(nodes) == before

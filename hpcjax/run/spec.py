@@ -313,7 +313,8 @@ RANGES = {
     "learn.maddpg_buffer": count(2**20), "learn.maddpg_batch": count(2**16), "learn.maddpg_steps": count(1000),
     "learn.coma_lr_critic": GE0, "learn.coma_lr_robot": GE0, "learn.coma_lr_human": GE0, "learn.coma_sigma": GT0,
     # counterfactual draws (4, steps, samples, 16) are per trial and update
-    "learn.coma_samples": count(1024), "learn.coma_steps": count(100),
+    # (COMA's baseline compares at least two counterfactual actions: learn/coma.py's minimum)
+    "learn.coma_samples": Range(2, 1024, integer=True), "learn.coma_steps": count(100),
     # the task (set by the command's task names, never by a config file)
     "task.time_scale": GT0, "task.slope": Range(-math.pi / 2, math.pi / 2, lo_open=True, hi_open=True),
     "task.slope_start": UNIT,  # 1: the start rotated into the slope, 0: the level start on the incline
@@ -644,7 +645,7 @@ def _chunk(chunk, steps: int, what: str, steps_what: str) -> int:
 
 # Bytes of one learning (or evaluation) step's records per trial: the fields of
 # hpcjax.train.trial.Record (tests/test_hostile.py compares it with a run's records.npz).
-RECORD_BYTES = 560
+RECORD_BYTES = 569
 
 
 def machine_memory() -> int:
