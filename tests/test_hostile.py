@@ -478,3 +478,39 @@ def test_report_names_runs_of_the_same_folder_name_apart():
 def test_report_refuses_a_folder_named_twice(tmp_path, capsys):
     (tmp_path / "run").mkdir()
     refused(capsys, ["report", tmp_path / "run", tmp_path / "run" / ".." / "run"], "named twice", folder=tmp_path)
+
+
+# ----------------------------------------------------------------------------- a full disk
+
+
+@pytest.mark.parametrize("text, code", [
+    ("RESOURCE_EXHAUSTED: Failed writing: \"/x/d/a9\": Failed to write 5750 bytes to file 11: No space left on device "
+     "[os_error_code='28']", 28),
+    ("PERMISSION_DENIED: Failed to open \"/x\" [os_error_code=13]", 13),
+    ("INVALID_ARGUMENT: some other problem", None),
+])
+def test_tensorstore_write_errors_become_os_errors(text, code):
+    from hpcjax.run.checkpoint import os_error
+
+    err = os_error(ValueError(text), "/run/checkpoints/1")
+    assert (err is None) if code is None else (err.errno == code and err.filename == "/run/checkpoints/1")
+
+
+@pytest.mark.parametrize("raised", [OSError(28, "No space left on device"),
+                                    ValueError("Failed writing: No space left on device [os_error_code='28']")])
+def test_a_full_disk_during_a_checkpoint_is_one_line(tmp_path, monkeypatch, capsys, raised):
+    """Orbax's writer threads failed with a full disk: "cannot write PATH: No space left on
+    device" (was "cannot write output", after an orbax thread's traceback)."""
+    import orbax.checkpoint as ocp
+
+    from hpcjax.run.checkpoint import Checkpointer
+
+    def full(*a, **k):
+        raise raised
+
+    monkeypatch.setattr(ocp.CheckpointManager, "save", full)
+    ckpt = Checkpointer(tmp_path / "checkpoints", fingerprint={"run": 1}, keep=2)
+    with pytest.raises(OSError) as e:
+        ckpt.save(1, {"w": np.zeros(3)})
+    assert (e.value.errno, e.value.filename) == (28, str(tmp_path / "checkpoints" / "1"))
+    assert e.value.strerror == "No space left on device"  # the command line: "cannot write PATH: STRERROR"

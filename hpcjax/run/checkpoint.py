@@ -57,6 +57,22 @@ class CorruptCheckpointWarning(RuntimeWarning):
 # ----------------------------------------------------------------------------- helpers
 
 
+def os_error(e: Exception, path) -> OSError | None:
+    """The OSError inside tensorstore's write error (a full disk, a read-only file system: it
+    raises ValueError with "[os_error_code='28']"), naming `path`; None if there is none. The
+    save then reads "cannot write PATH: No space left on device" (the half-written step stays a
+    tmp directory, never restored, removed by the next save)."""
+    import errno as _errno
+    import os
+    import re
+
+    m = re.search(r"os_error_code='?(\d+)", str(e))
+    if m is None or int(m[1]) not in _errno.errorcode:
+        return None
+    code = int(m[1])
+    return OSError(code, os.strerror(code), str(path))
+
+
 def _canonical(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=True)
 
@@ -299,17 +315,34 @@ class Checkpointer:
         meta = {"format": _FORMAT, "step": step, "fingerprint": self.fingerprint, "leaves": specs,
                 "saved_at": time.time()}
         meta["digest"] = _digest(meta)
+        import logging
+
+        absl = logging.getLogger("absl")  # orbax's writer threads log their exception's traceback
+        level = absl.level  # there, then it is raised here: one line ("cannot write ...") is enough
+        absl.setLevel(logging.CRITICAL)
         try:
             ok = self._mgr.save(
                 step,
                 args=ocp.args.Composite(**{_STATE: ocp.args.StandardSave(state), _META: ocp.args.JsonSave(meta)}),
                 force=True,  # our own check above; orbax would otherwise silently skip (return False)
             )
+            if ok:
+                self._mgr.wait_until_finished()
         except ocp.checkpoint_manager.StepAlreadyExistsError as e:
             raise CheckpointError(f"cannot save step {step} in {self.directory}: {e}") from e
+        except OSError as e:  # a full disk: name the step it could not write
+            if e.filename is not None:
+                raise
+            raise OSError(e.errno, e.strerror, str(self.directory / str(step))) from e
+        except ValueError as e:
+            err = os_error(e, self.directory / str(step))
+            if err is None:
+                raise
+            raise err from e
+        finally:
+            absl.setLevel(level)
         if not ok:
             raise CheckpointError(f"orbax declined to save step {step} in {self.directory}")
-        self._mgr.wait_until_finished()
 
     def _prepare_for_writing(self) -> None:
         """First save: refuse foreign checkpoints (keep=... would delete them); drop dead tmp dirs."""
