@@ -262,7 +262,7 @@ MAX_SUBSTEPS = 100  # physics steps per tick are unrolled into the compiled tick
 MAX_EPOCHS = 10**6  # dHDP's gradient steps per phase and learning step (an int32 while-loop counter)
 MAX_HIDDEN = 1024  # hidden units of a network (the weights are per trial, in every checkpoint)
 MAX_WINDOW = 10**6  # conv_window: the (conv_window, 4) band history is per trial, in every checkpoint
-MAX_TOL = 1e6  # a stopping threshold on a loss: larger is a typo (learning would stop at once)
+MAX_TOL = 1e6  # a stopping threshold on a loss (defaults 1e-3, 1e-2): larger is a typo
 MAX_DURATION = 600.0  # s: one evaluation's walk (the paper's is 2.2 s)
 MAX_LENGTH = 10.0  # m: a step length, a height, a normalising length (the walker's legs are ~1 m)
 
@@ -644,7 +644,7 @@ def _chunk(chunk, steps: int, what: str, steps_what: str) -> int:
 
 
 # Bytes of one learning (or evaluation) step's records per trial: the fields of
-# hpcjax.train.trial.Record (tests/test_hostile.py compares it with a run's records.npz).
+# hpcjax.train.trial.Record (tests/test_bad_input.py compares it with a run's records.npz).
 RECORD_BYTES = 569
 
 
