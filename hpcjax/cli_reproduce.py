@@ -104,7 +104,6 @@ def jax_tree_index(tree, i: int):
 
 
 def _reproduce(args) -> int:
-    from hpcjax import run
     from hpcjax.run import spec as specs
 
     t_begin = time.perf_counter()
@@ -117,7 +116,20 @@ def _reproduce(args) -> int:
     out = Path(args.out) if args.out else Path("runs") / ("reproduce_quick" if args.quick else "reproduce")
     print(f"reproduce: protocol {cfg_path}, {len(spec.groups)} studies, writing {out}", flush=True)
 
-    outcome = run.execute(spec, out, resume=True, progress=not args.quiet)
+    from hpcjax.run.lock import FolderLock
+
+    held = FolderLock(out, "reproduction")  # held by execute once there is work, to the report's end
+    try:
+        return _studies_and_report(spec, out, cfg_path, held, args, t_begin)
+    finally:
+        held.release()
+
+
+def _studies_and_report(spec, out, cfg_path, held, args, t_begin) -> int:
+    from hpcjax import run
+
+    outcome = run.execute(spec, out, resume=True, progress=not args.quiet, lock=held)
+    held.acquire()  # (held already, unless every study had finished before: the report is one writer's too)
     timing = {g.id: {"algo": g.algo, "task": g.task, "skipped": g.id in outcome["skipped"],
                      "wall_s": outcome["timing"].get(g.id, {}).get("group_wall_s", 0.0),
                      "run": outcome["groups"][g.id][g.algo].get("timing")} for g in spec.groups}

@@ -439,6 +439,32 @@ def test_a_locked_folder_is_refused_naming_the_holder(tmp_path, capsys, command)
         refused(capsys, argv, str(out), "in use by another hpcjax process", f"PID {os.getpid()}", folder=out)
 
 
+def test_reproduce_holds_the_lock_while_it_writes_the_report(tmp_path, monkeypatch, capsys):
+    """The studies finished earlier (execute has nothing to run, so takes no lock): the report
+    (table, figures, reproduce.json) is still written under the folder's lock, released after."""
+    import hpcjax.run
+    from hpcjax import cli_reproduce
+
+    out = tmp_path / "repro"
+    seen = []
+
+    def finished_studies(spec, out, **kw):
+        return {"skipped": [g.id for g in spec.groups], "timing": {}, "groups": {g.id: {g.algo: {}} for g in spec.groups}}
+
+    def report(spec, out):
+        with pytest.raises(ValueError, match=f"in use by another hpcjax process \\(PID {os.getpid()}"):
+            locks.FolderLock(out).acquire()
+        seen.append(out)
+        return "table", []
+
+    monkeypatch.setattr(hpcjax.run, "execute", finished_studies)
+    monkeypatch.setattr(cli_reproduce, "write_report", report)
+    assert cli.main(["reproduce", "--config", str(protocol_file(tmp_path)), "--out", str(out)]) == 0
+    assert seen == [out]
+    with locks.FolderLock(out):  # released
+        pass
+
+
 def test_the_lock_is_released_by_the_kernel_when_its_holder_dies(tmp_path):
     """A holder killed with SIGKILL leaves its lock file (with its PID), which blocks no one."""
     holder = subprocess.Popen(

@@ -44,10 +44,12 @@ def _watch(bar, metrics_csv, group: str):
 
 
 def execute(spec, out, *, resume: bool = False, progress: bool = True, devices_per_process: int | None = None,
-            log=print) -> dict | None:
+            log=print, lock: FolderLock | None = None) -> dict | None:
     """Run (or continue) every unfinished group of `spec` into `out`; every process of a
     jax.distributed job calls this. Everything is checked before anything is written, and
     one process at a time writes `out` (hpcjax.run.lock; a second is refused, naming the first).
+    `lock`: the caller's FolderLock of `out`, taken here when there is work and then left held
+    (the caller writes more and releases it: `hpcjax reproduce`'s report).
 
     Returns {"groups": {id: summary}, "timing": {id: {...}}, "skipped": [ids finished earlier]}
     for the run and studies layouts; for a sweep its merged summary on process 0 (None on the
@@ -66,15 +68,16 @@ def execute(spec, out, *, resume: bool = False, progress: bool = True, devices_p
     held = None
     if todo or (sweep and todo is not None):  # one writer per folder, to the end (the kernel releases it if we die)
         p = jax.process_index()
-        held = FolderLock(out, {"run": "run", "studies": "reproduction", "sweep": "sweep"}[spec.layout],
-                          LOCK if p == 0 else f"{LOCK}.{p}").acquire()
+        held = lock or FolderLock(out, {"run": "run", "studies": "reproduction", "sweep": "sweep"}[spec.layout],
+                                  LOCK if p == 0 else f"{LOCK}.{p}")
+        held.acquire()
         with warnings.catch_warnings():  # checked again under the lock (another process may have begun);
             warnings.simplefilter("ignore")  # its warnings were given by the first check
             todo = st.check(resume)
     try:
         return _execute(spec, out, st, todo, mesh, layout, resume=resume, progress=progress, log=log)
     finally:
-        if held is not None:
+        if held is not None and held is not lock:
             held.release()
 
 

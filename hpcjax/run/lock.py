@@ -30,7 +30,9 @@ class FolderLock:
 
     def acquire(self) -> "FolderLock":
         """Take the lock (creating the folder and the file), or ValueError naming the process
-        that holds it. Our PID is written only once the lock is ours."""
+        that holds it. Our PID is written only once the lock is ours. Held already: nothing."""
+        if self.fd is not None:
+            return self
         self.folder.mkdir(parents=True, exist_ok=True)
         try:
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
