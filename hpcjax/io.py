@@ -253,7 +253,8 @@ def parse_rows(spec: str | None, n: int) -> list[int]:
     if bad:
         raise ValueError(f"rows {spec!r} out of range: the file has rows 0..{n - 1}")
     if len(set(rows)) < len(rows):
-        raise ValueError(f"rows {spec!r} list a row twice (the same trial twice)")
+        dup = next(r for i, r in enumerate(rows) if r in rows[:i])
+        raise ValueError(f"rows {spec!r}: row {dup} is listed twice (the same trials twice)")
     return rows
 
 

@@ -735,7 +735,8 @@ def _rows(rows, n: int) -> list[int]:
         if bad:
             raise ValueError(f"rows {bad} out of range: the file has rows 0..{n - 1}")
         if len(set(rows)) < len(rows):
-            raise ValueError(f"rows {rows} list a row twice (the same trial twice)")
+            dup = next(r for i, r in enumerate(rows) if r in rows[:i])
+            raise ValueError(f"rows {rows}: row {dup} is listed twice (the same trials twice)")
         return list(rows)
     raise ValueError(f"rows must be 'A:B', 'A,B,C' or a list of integers, got {rows!r}")
 
