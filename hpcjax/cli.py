@@ -11,6 +11,7 @@ import traceback
 from pathlib import Path
 
 HUMAN_ACTION_LIMIT = 0.25  # m: beyond this the hip-amplitude mapping leaves its tested range
+MAX_FRAMES = 10_000  # of --animate/--render: every frame is drawn and held in memory
 
 
 class UsageError(ValueError):
@@ -49,11 +50,15 @@ def _simulate(args) -> int:
     substeps = specs.RANGES["sim.substeps"]
     if not substeps.ok(args.substeps):
         raise UsageError(f"--substeps {args.substeps}: must be {substeps.text()} (physics steps per 1 ms tick)")
-    for path, what in ((args.trace_csv, "--trace-csv"), (args.plot, "--plot")):
+    for path, what in ((args.trace_csv, "--trace-csv"), (args.plot, "--plot"), (args.animate, "--animate"),
+                       (args.render, "--render")):
         if path:
             io.check_writable(path, what)
     if not (math.isfinite(args.fps) and args.fps > 0 and math.isfinite(args.speed) and args.speed > 0):
         raise UsageError(f"--fps {args.fps} and --speed {args.speed} must be positive")
+    frames = 2.2 / args.speed * args.fps  # an evaluation's 2.2 s walk, played at --speed
+    if (args.animate or args.render) and frames > MAX_FRAMES:
+        raise UsageError(f"--fps {args.fps} --speed {args.speed}: {frames:.3g} frames, more than {MAX_FRAMES}")
     if args.animate:  # file names checked before anything is computed
         animate._check_path(args.animate, animate.ANIMATION_SUFFIXES, "--animate")
     if args.render:
@@ -186,6 +191,36 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     print(f"hpcjax: warning: {message}", file=file or sys.stderr, flush=True)
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised in the main thread like Ctrl-C's KeyboardInterrupt, so a run
+    stops where Ctrl-C would (between atomic writes: the folder resumes) and exits 128 + signal."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated(signum)
+
+
+def _signal_handlers() -> dict:
+    """SIGTERM and SIGHUP stop the command as Ctrl-C does; {signal: previous handler}. A signal
+    inherited as ignored stays ignored (nohup; SIGINT of a script's background job, which the
+    shell ignores so that Ctrl-C stops only the foreground): that is the caller's choice, and
+    SIGTERM still stops such a job cleanly."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    old = {}
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        if signal.getsignal(sig) == signal.SIG_DFL:
+            old[sig] = signal.signal(sig, _raise_terminated)
+    return old
+
+
 def main(argv=None) -> int:
     """The command line. Every input or environment problem ends in one line on stderr and exit
     code 2 (an OSError: "cannot write PATH: reason"), Ctrl-C in exit code 130; HPCJAX_DEBUG=1
@@ -213,14 +248,16 @@ def main(argv=None) -> int:
     shown = warnings.showwarning
     if not debug:
         warnings.showwarning = _one_line_warning
+    handlers = _signal_handlers()
     try:
         return args.run(args)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
         if debug:
             traceback.print_exc()
         after = _AFTER_INTERRUPT.get(args.command)
-        print(f"{name}: interrupted" + (f"; {after}" if after else ""), file=sys.stderr, flush=True)
-        return 130
+        how = "interrupted" if not isinstance(e, Terminated) else f"stopped by {_signal_name(e.signum)}"
+        print(f"{name}: {how}" + (f"; {after}" if after else ""), file=sys.stderr, flush=True)
+        return 130 if not isinstance(e, Terminated) else 128 + e.signum
     except (ValueError, provenance.MJXVersionError) as e:
         if debug:
             traceback.print_exc()
@@ -234,6 +271,16 @@ def main(argv=None) -> int:
         return 2
     finally:
         warnings.showwarning = shown
+        import signal
+
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
+
+
+def _signal_name(signum: int) -> str:
+    import signal
+
+    return signal.Signals(signum).name
 
 
 if __name__ == "__main__":

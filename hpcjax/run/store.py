@@ -87,8 +87,10 @@ def write_json(path, obj) -> None:
 
 def _own_leftovers(folder: Path) -> bool:
     """Only what a run killed while writing its settings file leaves (an atomic write's
-    hidden temporary file)."""
-    return all(p.name.startswith(".") and p.name.endswith(".tmp") for p in folder.iterdir())
+    hidden temporary file, the folder's lock file)."""
+    from hpcjax.run import lock
+
+    return all((p.name.startswith(".") and p.name.endswith(".tmp")) or lock.is_lock_file(p.name) for p in folder.iterdir())
 
 
 def guard(meta_path: Path, want: dict, *, resume: bool, finished: bool = False, what: str = "run",
@@ -166,6 +168,7 @@ class RunStore:
         """The groups to run; every folder checked against the spec (nothing written)."""
         import jax
 
+        io.check_path_name(self.out, "--out")
         if jax.process_count() > 1:
             raise ValueError("train and reproduce run in one process; use `hpcjax sweep` over several")
         if self.spec.layout == "studies":  # a reproduction always continues what it finds
@@ -248,6 +251,7 @@ class SweepStore:
 
     def check(self, resume: bool) -> list | None:
         """The groups to run (None: the sweep is finished); the layout a resume must keep."""
+        io.check_path_name(self.out, "--out")
         want = {"spec": self.spec.to_dict()}
         finished = (self.out / "summary.json").exists()
         old = guard(self.meta_path, want, resume=resume, finished=finished, what="sweep", differ="a different sweep",
