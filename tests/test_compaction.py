@@ -99,7 +99,9 @@ def test_resume_with_compaction_is_the_uninterrupted_run(on, tmp_path):
     with pytest.raises(Stop):
         _train(True, checkpoint_dir=tmp_path / "ck", progress_fn=stop_after_three)
     r = _train(True, checkpoint_dir=tmp_path / "ck", resume=True)
-    assert r.timing["resumed_from_step"] == 15
+    # the progress hook (metrics) runs before a chunk's checkpoint commits, so the stop in chunk 3's
+    # hook leaves chunks 1-2 checkpointed and chunk 3 is walked again
+    assert r.timing["resumed_from_step"] == 10
     assert r.timing["simulated_lane_steps"] < r.timing["lane_steps"]  # it resumed compacted
     for what in ("records", "state", "eval"):
         assert_same(getattr(r, what), getattr(on, what), what)

@@ -326,7 +326,8 @@ def test_after_a_reset_the_next_step_has_no_transition_to_learn_from():
     def have_prev(status, valid, active=True):
         g = gait(status, valid)
         sf = resets.safety(CFG, jnp.asarray(status), jnp.asarray(valid), s.fail_streak, s.since_reset, s.quick_fails, None)
-        nxt = trial._next_state(s, s.key, s.learner, outcome(g=g), u, v, s.impedance, sf, conv, jnp.asarray(active), g)
+        nxt = trial._next_state(s, s.key, s.learner, outcome(g=g), u, v, s.impedance, sf, conv, jnp.asarray(active), g,
+                                s.human)
         return bool(nxt.have_prev)
 
     assert have_prev([0, 1, 0, 0], True)
@@ -344,8 +345,10 @@ def test_a_finished_trial_keeps_its_state_and_records_nothing_as_done():
     sf = resets.safety(CFG, g.status, g.valid, s.fail_streak, s.since_reset, s.quick_fails, jnp.ones((), bool))
     conv = trial.convergence(CFG, s.step, s.band_hist, s.converged_at, s.done, jnp.ones(4, bool), jnp.zeros((), bool))
     o = outcome(g=g)
+    moved_human = s.human.replace(impedance=s.human.impedance + 1.0)  # what the human would do: not kept
     nxt = tree_np(trial._next_state(s, s.key, s.learner, o, jnp.ones((4, 3)), jnp.ones(4), s.impedance + 1.0, sf, conv,
-                                    jnp.zeros((), bool), g))
+                                    jnp.zeros((), bool), g, moved_human))
+    np.testing.assert_array_equal(nxt.human.impedance, np.asarray(s.human.impedance))
     for name in ("impedance", "x", "z", "u", "v", "have_prev", "fail_streak", "since_reset", "quick_fails", "band_hist"):
         np.testing.assert_array_equal(getattr(nxt, name), np.asarray(getattr(s, name)), err_msg=name)
     assert nxt.step == 1
