@@ -184,6 +184,6 @@ def init(weights: dict) -> Human:
     )
 
 
-def zeros() -> Human:
-    """A Human of the right shapes for model "none" (never read)."""
-    return init(jax.tree.map(np.zeros, SHAPES, is_leaf=lambda s: isinstance(s, tuple)))
+def zero_weights() -> dict:
+    """Networks of the right shapes for model "none" (never read)."""
+    return jax.tree.map(np.zeros, SHAPES, is_leaf=lambda s: isinstance(s, tuple))

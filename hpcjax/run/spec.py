@@ -328,7 +328,7 @@ RANGES = {
     "step_bound": upto(MAX_LENGTH), "reset_all_after": COUNT, "quick_fail_steps": COUNT, "reinit_after": COUNT,
     "k_max_factor": GT0,
     # the physical human (hpcjax.env.human)
-    "human": Choice(("none", "authors", "adaptive")), "human_weights": RULE, "human_range": Range(0.0, 1.0, hi_open=True),
+    "human": RULE, "human_weights": RULE, "human_range": Range(0.0, 1.0, hi_open=True),
     "human_lr": GE0, "human_gamma": Range(0.0, 1.0, lo_open=True, hi_open=True), "critic_prev_state": RULE,
 }
 # relations between fields: (key, must not exceed key)

@@ -209,7 +209,7 @@ def check_rules(cfg: TrialConfig) -> None:
 def human_weights(cfg: TrialConfig) -> dict:
     """The physical human's starting networks (NumPy; ValueError naming a bad weights file)."""
     if cfg.human == "none":
-        return jax.tree.map(np.zeros, env_human.SHAPES, is_leaf=lambda s: isinstance(s, tuple))
+        return env_human.zero_weights()
     return env_human.load_weights(cfg.human_weights or None)
 
 
@@ -339,9 +339,9 @@ def _human(cfg: TrialConfig, s: TrialState, g: rollout.Gait, active):
     sh = jnp.where(ok, sh, 0.0)
     nets = {"actor": h.actor, "critic": h.critic}
     if cfg.human == "adaptive" and cfg.learn_enabled:
-        learned = human_learner.update(nets, h.s, h.a, env_human.own_cost(sh), sh, h.have_prev & ok & active,
-                                       cfg.human_lr, cfg.human_gamma)
-        nets = jax.tree.map(lambda a, b: jnp.where(active, a, b), learned, nets)
+        # a skipped update (not active, no transition) leaves the weights as they are
+        nets = human_learner.update(nets, h.s, h.a, env_human.own_cost(sh), sh, h.have_prev & ok & active,
+                                    cfg.human_lr, cfg.human_gamma)
     a = jnp.where(ok, env_human.policy(nets["actor"], sh), 0.0)
     imp, held = env_human.next_impedance(h.impedance, a, cfg.human_range)
     new = env_human.Human(impedance=jnp.where(ok, imp, h.impedance), actor=nets["actor"], critic=nets["critic"],
