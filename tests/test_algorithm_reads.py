@@ -45,11 +45,20 @@ def _sweep(algos, grid):
 
 
 @pytest.mark.parametrize("algos, key", [(["coma"], "learn.lr_robot"), (["cmarl", "maddpg"], "learn.coma_sigma"),
-                                        (["single"], "learn.mu"), (["cmarl"], "learn.maddpg_lr_critic")])
+                                        (["single"], "learn.mu"), (["cmarl"], "learn.maddpg_lr_critic"),
+                                        (["cmaes"], "learn.lr_robot"), (["coord"], "learn.cmaes_sigma"),
+                                        (["random", "cmarl"], "learn.random_radius"), (["cmaes"], "learn.gamma")])
 def test_a_grid_key_the_algorithm_does_not_read_is_refused(algos, key):
     with pytest.raises(ValueError, match="is not read by algorithm") as e:
         specs.for_sweep(_sweep(algos, {key: [0.1, 0.2]}))
     assert repr(key) in str(e.value)
+
+
+def test_keys_the_tuners_read_are_accepted():
+    s = specs.for_sweep(_sweep(["cmaes"], {"learn.cmaes_sigma": [0.5, 1.0, 2.0]}))
+    assert len(s.points()) == 3
+    s = specs.for_sweep(_sweep(["coord", "random"], {"learn.actuator_noise": [0.0, 0.01]}))
+    assert len(s.points()) == 2
 
 
 def test_keys_the_algorithms_read_are_accepted():

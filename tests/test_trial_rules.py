@@ -160,11 +160,11 @@ def test_reinit_draws_fresh_networks_and_an_update_that_blew_up_is_caught():
     learner, learned, bad = trial._update(CFG, algo, s, outcome(g=gait([0, 1, 0, 0])), jnp.ones((), bool))
     assert bool(bad) and np.isnan(learner["w"]).all()
     np.testing.assert_array_equal(learned, [True, False, True, True])  # rule 4: in-band phase 1 not updated
-    fresh = trial._reinit(CFG, algo, learner, jnp.ones((), bool), key)
+    fresh = trial._reinit(CFG, algo, learner, jnp.ones((), bool), key, TARGET)
     np.testing.assert_array_equal(fresh["w"], algo.init(key, CFG.learn)["w"])
-    np.testing.assert_array_equal(trial._reinit(CFG, algo, learner, jnp.zeros((), bool), key)["w"], learner["w"])
+    np.testing.assert_array_equal(trial._reinit(CFG, algo, learner, jnp.zeros((), bool), key, TARGET)["w"], learner["w"])
     off = CFG.replace(learn_enabled=False)
-    assert trial._reinit(off, algo, learner, jnp.ones((), bool), key) is learner
+    assert trial._reinit(off, algo, learner, jnp.ones((), bool), key, TARGET) is learner
     kept, learned, bad = trial._update(off, algo, s, outcome(), jnp.ones((), bool))
     assert kept is s.learner and bad is None and not np.asarray(learned).any()
 
@@ -245,7 +245,7 @@ def test_without_stop_on_convergence_the_trial_goes_on():
 
 
 def act(cfg, in_band, key=0, **stub_kw):
-    return tree_np(trial._act(cfg, stub(**stub_kw), None, outcome(in_band), jax.random.key(key)))
+    return tree_np(trial._act(cfg, stub(**stub_kw), None, outcome(in_band), jax.random.key(key), TARGET))
 
 
 BAND = (True, False, True, False)

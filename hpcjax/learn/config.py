@@ -70,3 +70,12 @@ class LearnConfig:
     coma_sigma: float = 0.2  # std of the Gaussian policies around their tanh means, network units
     coma_samples: int = struct.field(pytree_node=False, default=16)  # counterfactual actions per agent
     coma_steps: int = struct.field(pytree_node=False, default=2)  # critic and policy steps per update
+
+    # ---- black-box tuners (hpcjax.learn.tuner; cmaes, random_search, coordinate) ----
+    # a tuner's coordinates: one unit per parameter = one action bound, from the initial impedance
+    cmaes_sigma: float = 1.0  # CMA-ES's initial step size, action bounds (the +-10 % starts lie 0.5-5.2 away)
+    # lambda, candidates per generation (walks per generation): 4 + floor(3 ln 12), Hansen's default
+    cmaes_population: int = struct.field(pytree_node=False, default=11)
+    random_radius: float = 1.0  # random search: candidates uniform within this many bounds of the best walk
+    coord_step: float = 1.0  # coordinate descent: each knob's first step, action bounds
+    coord_shrink: float = 0.5  # coordinate descent: a knob's step after both ways failed, times this

@@ -1,6 +1,8 @@
 """Learning algorithms by name, each a bundle of pure functions with one interface, so a
-trainer can swap them: dHDP with and without the human, and the COMA and MADDPG baselines
-(hpcjax.learn.coma, hpcjax.learn.maddpg); more can be added with `register`.
+trainer can swap them: dHDP with and without the human, the COMA and MADDPG baselines
+(hpcjax.learn.coma, hpcjax.learn.maddpg), and the black-box tuners CMA-ES, random search and
+coordinate descent (hpcjax.learn.tuner: `tuner=True`, their own interface there); more can be
+added with `register`.
 
 An Algorithm's functions (state: any pytree of learner state; x (4, 4), z (2,); actions in
 network units [-1, 1]):
@@ -24,7 +26,7 @@ from functools import partial
 from typing import Callable
 
 from hpcjax.env import cost as env_cost
-from hpcjax.learn import coma, dhdp, maddpg
+from hpcjax.learn import cmaes, coma, coordinate, dhdp, maddpg, random_search, tuner
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +43,10 @@ class Algorithm:
     # the LearnConfig fields this algorithm's trials read (a grid on any other changes nothing
     # and is refused); tests/test_algorithm_reads.py checks them against the traced program
     reads: frozenset = frozenset()
+    # a black-box tuner (hpcjax.learn.tuner): init(key, cfg, impedance), act(state, cfg) the next
+    # impedance to walk, update(state, cfg, walked, cost, valid), recommend(state, cfg) what it keeps
+    tuner: bool = False
+    recommend: Callable | None = None
 
 
 # what every trial reads whatever the learner: the cost weights on the robot's terms, the
@@ -56,6 +62,12 @@ READS = {
     "coma": frozenset(_BASELINE_READS | {"coma_lr_critic", "coma_lr_robot", "coma_lr_human", "coma_sigma"}),
     "maddpg": frozenset(_BASELINE_READS | {"maddpg_lr_critic", "maddpg_lr_robot", "maddpg_lr_human"}),
 }
+# a tuner reads the gait's cost (R_x; R_u of the recorded robot cost), the bounds its coordinates
+# are in, the actuator's noise and the step-length rule of the band, and its own settings
+# (human_bound as single does: engine-v1's hip-swing offset is traced, times v = 0)
+_TUNER_READS = {"R_x", "R_u", "action_bounds", "actuator_noise", "lam_ref", "human_bound"}
+READS.update(cmaes=frozenset(_TUNER_READS | {"cmaes_sigma"}), random=frozenset(_TUNER_READS | {"random_radius"}),
+             coord=frozenset(_TUNER_READS | {"coord_step", "coord_shrink"}))
 
 
 def _dhdp(name: str, use_human: bool, description: str) -> Algorithm:
@@ -90,6 +102,20 @@ register(Algorithm("coma", coma.init, coma.act, coma.update, env_cost.split_cost
 register(Algorithm("maddpg", maddpg.init, maddpg.act, maddpg.update, env_cost.split_cost, True,
                    "MADDPG: a centralised critic per agent and phase on its part of the split "
                    "cost, deterministic policy gradients, target networks, a replay buffer", READS["maddpg"]))
+
+
+def _tuner(name: str, module, description: str) -> Algorithm:
+    return Algorithm(name=name, init=module.init, act=module.act, update=module.update, cost=tuner.walk_cost,
+                     uses_human=False, description=description, reads=READS[name], tuner=True,
+                     recommend=module.recommend)
+
+
+register(_tuner("cmaes", cmaes, "CMA-ES (evosax) on the 12 impedances: lambda candidates a generation, one walk "
+                "each, minimising the walk cost; keeps the distribution's mean"))
+register(_tuner("random", random_search, "random search within one action bound of the best walk so far; "
+                "keeps the best walk"))
+register(_tuner("coord", coordinate, "coordinate descent, one knob at a time, phase by phase, as a prosthetist "
+                "tunes by hand; keeps the kept setting"))
 
 
 def get(name: str) -> Algorithm:

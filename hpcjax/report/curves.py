@@ -27,7 +27,7 @@ YLABELS = {
     "peak_error": "peak error: mean (ΔP / failure bound)²\n(dimensionless)",
     "symmetry": "(|SI stance| + |SI step|) / 2\n(dimensionless)",
 }
-STEP_LABELS = {"train": "learning step", "eval": "evaluation step"}
+STEP_LABELS = {"train": "walk (one learning step: one gait cycle)", "eval": "evaluation walk"}
 BAND_MIN_SEEDS = 5
 BOOTSTRAP = 2000
 STAGE_COST_NOTE = "stage cost starts at step 2 (it scores the outcome of the previous step's action)"

@@ -10,8 +10,13 @@ convergence, or the end of training):
 - convergence_steps: learning steps until every phase was in the success band >= 7 of 10
   (NaN for trials that never converged);
 - success: training: 1 if the trial converged; evaluation pass: 1 if every phase was in the
-  band in >= 7 of its last 10 steps (the learned policy holds the gait); success_rate is the mean;
+  band in >= 7 of its last 10 steps (the learned policy holds the gait); kept-impedance check
+  (prefix "kept"): 1 if every phase was in the band in >= 7 of its 10 walks at the impedance
+  the trial kept (trial.make_keep_check); success_rate is the mean;
 - safety_resets: learning steps with any safety reset;
+- unsafe_walks: walks while active with a phase outside the failure bounds (status -1) or no
+  usable gait (a fall): on a person, a stumble;
+- walks_to_band: walks until every phase was first in the band at once (NaN: never);
 - diverged: 1 if the learner's cost or weights became non-finite on any step (the trial's
   networks were then re-initialised); the summary counts such trials (None: records made
   before this was recorded).
@@ -74,7 +79,15 @@ def per_trial(rec: dict, prefix: str = "train", window: int = 10) -> dict:
         band = rec["eval_band"] if "eval_band" in rec else rec["eval_status"] == 1
         held = np.sum(band[:, -window:], axis=1) >= CONV_MIN
         out["success"] = np.all(held, axis=-1).astype(np.float64)
+    if prefix == "kept":  # the kept impedance held: every phase in the band in >= 7 of its walks
+        held = np.sum(rec["kept_band"], axis=1) >= CONV_MIN
+        out["success"] = np.all(held, axis=-1).astype(np.float64)
     out["safety_resets"] = rec[f"{prefix}_reset"].any(axis=-1).sum(axis=1).astype(np.float64)
+    unsafe = (rec[f"{prefix}_status"] == -1).any(axis=-1) | ~rec[f"{prefix}_valid"].astype(bool)
+    out["unsafe_walks"] = np.sum(unsafe & active, axis=1).astype(np.float64)
+    in_band = rec[f"{prefix}_band"].all(axis=-1) if f"{prefix}_band" in rec else (rec[f"{prefix}_status"] == 1).all(-1)
+    first = np.argmax(in_band & active, axis=1)
+    out["walks_to_band"] = np.where((in_band & active).any(axis=1), first + 1, np.nan).astype(np.float64)
     if f"{prefix}_diverged" in rec:
         out["diverged"] = rec[f"{prefix}_diverged"].any(axis=1).astype(np.float64)
     return out

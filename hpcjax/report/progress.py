@@ -114,7 +114,7 @@ def plot(path_csv, out_png, title: str = "") -> Path:
             ax.plot(x, [r["mean"] for r in rs], marker="o", ms=3, label=g)
             if rs and min(r["n"] for r in rs) >= 5:
                 ax.fill_between(x, [r["ci_low"] for r in rs], [r["ci_high"] for r in rs], alpha=0.2)
-        ax.set_xlabel("learning step (end of chunk)")
+        ax.set_xlabel("walk (one learning step; end of chunk)")
         ax.set_ylabel(LABELS.get(name, name))
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_title(name.replace("_", " "))

@@ -27,7 +27,8 @@ import numpy as np
 
 from hpcjax.report import metrics
 
-TRIAL_METRICS = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "success", "safety_resets")
+TRIAL_METRICS = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "success", "safety_resets",
+                 "unsafe_walks", "walks_to_band")
 STEP_METRICS = ("stage_cost", "peak_error", "symmetry", "valid", "active", "safety_reset", "in_band")
 STEPS_FILE, TRIALS_FILE = "steps.csv.gz", "trials.csv"
 
@@ -55,7 +56,7 @@ def _pd():
 
 
 def _splits(rec: dict):
-    return [s for s in ("train", "eval") if f"{s}_valid" in rec]
+    return [s for s in ("train", "eval", "kept") if f"{s}_valid" in rec]
 
 
 def _trial_columns(rec: dict, meta: dict):

@@ -85,8 +85,10 @@ class Programs:
         self.chunk = per_device(lambda st, hp, task: trial.make_chunk(with_hp(hp, task), algo, walker, chunk)(st), 3)
         self.evaluate = None
         if eval_steps:
+            # the evaluation pass and the kept-impedance check (trial.make_keep_check), one program
             self.evaluate = per_device(
-                lambda st, hp, task: trial.make_evaluate(with_hp(hp, task), algo, walker, eval_steps)(st), 3)
+                lambda st, hp, task: {"eval": trial.make_evaluate(with_hp(hp, task), algo, walker, eval_steps)(st),
+                                      "kept": trial.make_keep_check(with_hp(hp, task), algo, walker)(st)}, 3)
         # compaction: the chunk of frozen (converged) lanes, without the walk, and the gather
         # of the walking lanes into a smaller batch and their scatter back (idx: lane indices,
         # out-of-range ones mark the small batch's padding: gathered clipped, never scattered)
@@ -204,7 +206,7 @@ def _compact_chunk(programs: Programs, state, hp, task, walk, m: int, size: int)
 @dataclasses.dataclass
 class GroupResult:
     """This process's rows of one group (numpy): trials, records (Record, (B, steps, ...)),
-    the evaluation pass (or None), the final state, and timing."""
+    the evaluation pass and the kept-impedance check (or None), the final state, and timing."""
 
     rows: np.ndarray  # indices into the group's trials
     trials: object  # spec.Trials of those rows
@@ -212,6 +214,7 @@ class GroupResult:
     eval: object
     state: object
     timing: dict
+    kept: object = None
 
 
 def _chunk_metrics(rec, state, n: int) -> dict:
@@ -315,7 +318,7 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
             progress_fn(eval_steps * n_local, {"evals_per_s": eval_steps * n_local / max(t_eval, 1e-9),
                                                "step": steps, "trials": n_local, "evaluation": True})
     rows, local = devices.local_rows({"train": records, "state": state} if ev is None
-                                     else {"train": records, "state": state, "eval": ev})
+                                     else {"train": records, "state": state, **ev})
     keep = rows < n  # padded lanes are dropped here
     sel = rows[keep]
     local = jax.tree.map(lambda a: a[keep], local)
@@ -336,6 +339,7 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
         "lane_steps": steps_run * size, "simulated_lane_steps": walked, "skipped_lane_steps": steps_run * size - walked,
     }
     return GroupResult(rows=sel, trials=trials.select(sel), records=local["train"], eval=local.get("eval"),
+                       kept=local.get("kept"),
                        state=local["state"], timing=timing)
 
 

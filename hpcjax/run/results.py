@@ -14,7 +14,8 @@ import numpy as np
 from hpcjax import io, provenance
 from hpcjax.run import store
 
-METRICS = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "success", "safety_resets", "diverged")
+METRICS = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "success", "safety_resets", "diverged",
+           "unsafe_walks", "walks_to_band")
 
 
 def run_summary(group, rec: dict, timing: dict, eval_steps: int) -> dict:
@@ -24,6 +25,8 @@ def run_summary(group, rec: dict, timing: dict, eval_steps: int) -> dict:
     s = {"train": metrics.summary(rec, "train")}
     if eval_steps:
         s["eval"] = metrics.summary(rec, "eval")
+        if "kept_valid" in rec:
+            s["kept"] = metrics.summary(rec, "kept")
     s.update(task=group.task, timing=timing, provenance=provenance.record())
     return {group.algo: s}
 
@@ -59,16 +62,16 @@ def merge(out, spec, layout: dict, compute_s: float | None = None) -> dict:
         rec = {k: v[order] for k, v in rec.items()}
         if not np.array_equal(rec["trial"], np.arange(len(trials))):
             raise ValueError(f"{gdir}: shards do not cover trials 0..{len(trials) - 1} exactly once")
-        has_eval = "eval_valid" in rec
+        has_eval, has_kept = "eval_valid" in rec, "kept_valid" in rec
         mk = lambda prefix: trial.Record(**{f: rec[f"{prefix}_{f}"] for f in fields})
         store.save_records(out / "records" / f"{g.id}.npz", trials, mk("train"), mk("eval") if has_eval else None,
-                           extra=trials.extra())
+                           extra=trials.extra(), kept_records=mk("kept") if has_kept else None)
         timing = {}
         for p in range(nproc):
             tp = gdir / f"timing-{p}.json"
             if tp.is_file():
                 timing[str(p)] = json.loads(tp.read_text())
-        splits = ["train"] + (["eval"] if has_eval else [])
+        splits = ["train"] + (["eval"] if has_eval else []) + (["kept"] if has_kept else [])
         per = {s: metrics.per_trial(rec, s) for s in splits}
         for t in range(len(trials)):
             base = [g.id] + ([g.variant] if spec.variants else []) + \

@@ -315,6 +315,9 @@ RANGES = {
     # counterfactual draws (4, steps, samples, 16) are per trial and update
     # (COMA's baseline compares at least two counterfactual actions: learn/coma.py's minimum)
     "learn.coma_samples": Range(2, 1024, integer=True), "learn.coma_steps": count(100),
+    # the tuners: a generation's (lambda, 12) candidates are per trial, in every checkpoint
+    "learn.cmaes_sigma": upto(100.0), "learn.cmaes_population": Range(2, 10**4, integer=True),
+    "learn.random_radius": upto(100.0), "learn.coord_step": upto(100.0), "learn.coord_shrink": Range(0.0, 1.0, lo_open=True, hi_open=True),
     # the task (set by the command's task names, never by a config file)
     "task.time_scale": GT0, "task.slope": Range(-math.pi / 2, math.pi / 2, lo_open=True, hi_open=True),
     "task.slope_start": UNIT,  # 1: the start rotated into the slope, 0: the level start on the incline
@@ -329,7 +332,7 @@ RANGES = {
     "update_on_failure": FLAG,
     "score": RULE, "conv_window": count(MAX_WINDOW), "conv_min": count(MAX_WINDOW), "stop_on_convergence": FLAG,
     "compact": FLAG, "compact_policy": Choice(("cost", "eager")), "compact_min_saving": COUNT,
-    "sensor_noise": FLAG, "explore": FLAG, "learn_enabled": FLAG, "stance_bound": upto(MAX_DURATION),
+    "sensor_noise": FLAG, "explore": FLAG, "learn_enabled": FLAG, "hold": FLAG, "stance_bound": upto(MAX_DURATION),
     "step_bound": upto(MAX_LENGTH), "reset_all_after": COUNT, "quick_fail_steps": COUNT, "reinit_after": COUNT,
     "k_max_factor": GT0,
     # the physical human (hpcjax.env.human)

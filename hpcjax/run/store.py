@@ -50,18 +50,24 @@ def fingerprint(cfg, algo_name: str, trials, chunk: int, **layout) -> dict:
     }))
 
 
-def save_records(path, trials, records, eval_records=None, extra: dict | None = None) -> None:
+SPLITS = ("train", "eval", "kept")  # training, the evaluation pass, the kept-impedance check
+
+
+def save_records(path, trials, records, eval_records=None, extra: dict | None = None, kept_records=None) -> None:
     """Per-trial records as one npz (written atomically): train_<field> (B, steps, ...),
-    eval_<field>, seeds, rows, inits, and any `extra` arrays (e.g. a sweep's trial index)."""
+    eval_<field>, kept_<field> (the kept-impedance check), seeds, rows, inits, and any `extra`
+    arrays (e.g. a sweep's trial index)."""
     arrays = {"seeds": trials.seeds, "rows": trials.rows, "inits": trials.inits}
     for k, v in (extra or {}).items():
-        if k in arrays or k.startswith(("train_", "eval_")):
+        if k in arrays or k.startswith(tuple(f"{s}_" for s in SPLITS)):
             raise ValueError(f"save_records: extra array {k!r} would shadow a record")
         arrays[k] = np.asarray(v)
     for f in dataclasses.fields(records):
         arrays[f"train_{f.name}"] = np.asarray(getattr(records, f.name))
         if eval_records is not None:
             arrays[f"eval_{f.name}"] = np.asarray(getattr(eval_records, f.name))
+        if kept_records is not None:
+            arrays[f"kept_{f.name}"] = np.asarray(getattr(kept_records, f.name))
     buf = _io.BytesIO()
     np.savez_compressed(buf, **arrays)
     io.atomic_write_bytes(path, buf.getvalue())
@@ -199,7 +205,7 @@ class RunStore:
         from hpcjax.run import results
 
         d = self.folder(group)
-        save_records(d / "records.npz", result.trials, result.records, result.eval)
+        save_records(d / "records.npz", result.trials, result.records, result.eval, kept_records=result.kept)
         summ = results.run_summary(group, load_records(d / "records.npz"), result.timing, self.spec.eval_steps)
         from hpcjax.report import tables  # trials.csv, steps.csv.gz: the long tables of hpcjax.load
         tables.write_run_tables(d)
@@ -294,7 +300,7 @@ class SweepStore:
         d = self.out / "groups" / group.id
         write_json(d / f"timing-{p}.json", result.timing)
         save_records(d / f"shard-{p}.npz", result.trials, result.records, result.eval,
-                     extra=self.spec.trials().extra(result.rows))
+                     extra=self.spec.trials().extra(result.rows), kept_records=result.kept)
 
 
 def open_store(spec, out, layout: dict):

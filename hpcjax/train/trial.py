@@ -105,6 +105,8 @@ class TrialConfig:
     sensor_noise: bool = struct.field(pytree_node=False, default=True)
     explore: bool = struct.field(pytree_node=False, default=True)
     learn_enabled: bool = struct.field(pytree_node=False, default=True)
+    # the impedance is held (no action applied): the kept-impedance check (make_keep_check)
+    hold: bool = struct.field(pytree_node=False, default=False)
     stance_bound: float = 0.05  # s: normalises the stance-time error for the networks
     step_bound: float = 0.05  # m: normalises the step-length error
     reset_all_after: int = 3
@@ -212,13 +214,18 @@ def human_weights(cfg: TrialConfig) -> dict:
     return env_human.load_weights(cfg.human_weights or None)
 
 
+def init_learner(cfg: TrialConfig, algo: Algorithm, key, init_impedance):
+    """The learner's fresh state: networks, or a tuner started at the initial impedance."""
+    return algo.init(key, cfg.learn, init_impedance) if algo.tuner else algo.init(key, cfg.learn)
+
+
 def init(cfg: TrialConfig, algo: Algorithm, key, init_impedance) -> TrialState:
     k_net, key = jax.random.split(key)
     imp = jnp.asarray(init_impedance, jnp.float64)
     return TrialState(
         step=jnp.zeros((), jnp.int32),
         key=key,
-        learner=algo.init(k_net, cfg.learn),
+        learner=init_learner(cfg, algo, k_net, imp),
         impedance=imp,
         init_impedance=imp,
         x=jnp.zeros((4, 4)),
@@ -308,6 +315,9 @@ def _update(cfg: TrialConfig, algo: Algorithm, s: TrialState, o: Outcome, active
     -> (learner, learned (4,), bad_net: its weights are not all finite; None: learning off)."""
     if not cfg.learn_enabled:
         return s.learner, jnp.zeros(4, bool), None
+    if algo.tuner:  # every walk is scored, a failing or invalid one too (its cost says so)
+        new = algo.update(s.learner, cfg.learn, s.impedance, o.cost, active)
+        return new, jnp.broadcast_to(active, (4,)), ~all_finite(new)
     mask = learn_mask(cfg, o.gait.status, o.gait.valid & s.have_prev & active)
     new, _ = algo.update(s.learner, cfg.learn, previous_state(cfg, s.x), s.z, s.u, s.v, o.cost, o.x, o.z, valid=mask)
     learner = jax.tree.map(lambda a, b: jnp.where(active, a, b), new, s.learner)
@@ -348,20 +358,31 @@ def _human(cfg: TrialConfig, s: TrialState, g: rollout.Gait, active):
     return new, jnp.sum(held & ok).astype(jnp.int32)
 
 
-def _reinit(cfg: TrialConfig, algo: Algorithm, learner, reinit, key):
-    """Safety, the networks' part: fresh networks (algo.init from key) where reinit."""
+def _reinit(cfg: TrialConfig, algo: Algorithm, learner, reinit, key, init_impedance):
+    """Safety, the networks' part: fresh networks (algo.init from key) where reinit; a tuner
+    starts again from the initial impedance (a restart)."""
     if not cfg.learn_enabled:
         return learner
-    return jax.tree.map(lambda a, b: jnp.where(reinit, a, b), algo.init(key, cfg.learn), learner)
+    return jax.tree.map(lambda a, b: jnp.where(reinit, a, b), init_learner(cfg, algo, key, init_impedance), learner)
 
 
-def _act(cfg: TrialConfig, algo: Algorithm, learner, o: Outcome, key):
+def _act(cfg: TrialConfig, algo: Algorithm, learner, o: Outcome, key, impedance):
     """Act: the greedy actions at (x, z), x in_band_scale on phases in the band (rule 4,
     "authors"), in impedance units, with exploration noise (not on phases in the band) ->
     (u, v) for the learner's next transition, network units (rule 6: the policy's after the
     in-band scaling, or with critic_action "applied" the applied increment), and the applied
-    increment u_imp (4, 3)."""
+    increment u_imp (4, 3). A tuner's increment is from `impedance` to its next candidate
+    (learning) or to its recommendation (learning off), with the same actuator noise; `hold`
+    applies nothing."""
     lc = cfg.learn
+    if cfg.hold:
+        return jnp.zeros((4, 3)), jnp.zeros(4), jnp.zeros((4, 3))
+    if algo.tuner:
+        target = algo.act(learner, lc) if cfg.learn_enabled else algo.recommend(learner, lc)
+        u_imp = jnp.reshape(target - impedance, (4, 3))
+        if cfg.explore:
+            u_imp = explore(key, u_imp, lc.action_bounds, o.in_band, lc.actuator_noise)
+        return network_units(u_imp, lc.action_bounds), jnp.zeros(4), u_imp
     u, v = algo.act(learner, o.x, o.z)
     if cfg.in_band_rule == "authors":  # a smaller action where the phase is in the band
         u = jnp.where(o.in_band[:, None], cfg.in_band_scale * u, u)
@@ -462,8 +483,8 @@ def make_step(cfg: TrialConfig, algo: Algorithm, walker: model.Walker, frozen: b
         learner, learned, bad_net = _update(cfg, algo, s, o, active)
         human, held = _human(cfg, s, g, active)
         sf = safety(cfg, g.status, g.valid, s.fail_streak, s.since_reset, s.quick_fails, bad_net)
-        learner = _reinit(cfg, algo, learner, sf.reinit & active, k_reinit)
-        u, v, u_imp = _act(cfg, algo, learner, o, k_explore)
+        learner = _reinit(cfg, algo, learner, sf.reinit & active, k_reinit, s.init_impedance)
+        u, v, u_imp = _act(cfg, algo, learner, o, k_explore, s.impedance)
         impedance = next_impedance(cfg, s.impedance, s.init_impedance, u_imp, sf.reset)
         conv = convergence(cfg, s.step, s.band_hist, s.converged_at, s.done, o.in_band, active)
         rec = _record(s, o, learned, sf, u_imp, active, bad_net, held)
@@ -509,3 +530,36 @@ def make_evaluate(cfg: TrialConfig, algo: Algorithm, walker: model.Walker | None
         return chunk(s)[1]
 
     return evaluate
+
+
+KEEP_WALKS = 10  # the kept-impedance check: walks at the kept impedance, with noise
+KEEP_MIN = 7  # ... in the band (every phase) in at least this many of them
+
+
+def kept_impedance(cfg: TrialConfig, algo: Algorithm, trained: TrialState):
+    """The impedance a clinic keeps at the end of tuning: a tuner's recommendation, a policy
+    learner's last impedance (where its actions left it)."""
+    return algo.recommend(trained.learner, cfg.learn) if algo.tuner else trained.impedance
+
+
+def keep_config(cfg: TrialConfig, walks: int = KEEP_WALKS) -> TrialConfig:
+    """The kept-impedance check: the impedance held, no learning or exploration, sensor noise
+    on (the gait lab's measurement), the human as in training."""
+    return cfg.replace(steps=walks, learn_enabled=False, explore=False, stop_on_convergence=False, hold=True)
+
+
+def make_keep_check(cfg: TrialConfig, algo: Algorithm, walker: model.Walker | None = None, walks: int = KEEP_WALKS):
+    """check(trained_state) -> records: the kept impedance (kept_impedance) walked `walks` times
+    with sensor noise and held there (a failing phase is reset to it); the human starts where
+    the trial left it and adapts as in training."""
+    walker = walker or model.load()
+    kcfg = keep_config(cfg, walks)
+    chunk = make_chunk(kcfg, algo, walker, walks)
+
+    def check(trained: TrialState):
+        kept = kept_impedance(cfg, algo, trained)
+        s = init(kcfg, algo, jax.random.fold_in(trained.key, 7), kept)
+        s = s.replace(learner=trained.learner, human=trained.human)
+        return chunk(s)[1]
+
+    return check

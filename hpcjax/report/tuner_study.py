@@ -1,0 +1,361 @@
+"""Issue 23's comparison, walk for walk: the four learners (cmarl, single, coma, maddpg) and the
+three black-box tuners (cmaes, random, coord) on the same trials, budgets of 300 and 50 walks,
+read from the sweeps of experiments/tuners_*.toml. Writes docs/results/tuner_study.json, the
+README's blocks (docs/results/tuner_{table,speed,recommendation}.md) and docs/figure_tuners.png.
+
+Two ways of judging a trial, named apart: the evaluation pass (the learned policy restarted
+from the initial impedance, protocol rule 8; for a tuner its recommendation walked from there)
+and the kept-impedance check (what a clinic keeps: the final impedance walked 10 times with
+sensor noise, every phase in the band in >= 7). Training convergence (every phase in the band
+in >= 7 of the last 10 walks while tuning) gives the walks to convergence.
+
+    python -m hpcjax.report.tuner_study [--runs runs] [--out docs/results] [--readme README.md]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from hpcjax.report import metrics, paper, readme
+
+ALGOS = ("cmarl", "single", "coma", "maddpg", "cmaes", "random", "coord")
+TUNERS = ("cmaes", "random", "coord")
+REFERENCE = "cmarl"
+BUDGETS = (50, 300)
+# (impedance set, task) -> the sweep folder of each budget
+STUDIES = {("pm10", "level"): "tuners_{b}", ("pm10", "ramp"): "tuners_{b}",
+           ("pm10", "ramp_learnable"): "tuners_ramp_learnable_{b}", ("pm10", "fast"): "tuners_{b}",
+           ("pm20", "level"): "tuners_pm20_{b}"}
+SET_NAMES = {"pm10": "±10 %", "pm20": "±20 %"}
+BLOCKS = ("table", "speed", "recommendation")
+
+
+def _prop(success) -> dict:
+    d = metrics.describe_proportion(success)
+    return {"k": int(np.nansum(success)), "n": d["n"], "rate": d["mean"], "ci95": d["ci95"]}
+
+
+def _censored_median(walks, budget: int):
+    """Median walks to an event over all trials, those without it counted as beyond the budget:
+    None when fewer than half reached it."""
+    a = np.where(np.isfinite(walks), walks, np.inf)
+    m = float(np.median(a)) if a.size else np.inf
+    return m if np.isfinite(m) else None
+
+
+def _load(runs: Path, folder: str, algo: str, task: str) -> dict:
+    from hpcjax.run import store
+
+    return store.load_records(runs / folder / "records" / f"{algo}-{task}.npz")
+
+
+def row(rec: dict, budget: int) -> dict:
+    """One method on one study: the two judgments, training convergence and the walk counts."""
+    tr, ev, kp = (metrics.per_trial(rec, s) for s in ("train", "eval", "kept"))
+    return {
+        "trials": int(len(tr["success"])),
+        "eval_success": _prop(ev["success"]),
+        "kept_success": _prop(kp["success"]),
+        "converged": _prop(tr["success"]),
+        "walks_to_convergence_median": _censored_median(tr["convergence_steps"], budget),
+        "walks_to_band_median": _censored_median(tr["walks_to_band"], budget),
+        "unsafe_walks": metrics.bootstrap_mean_ci(tr["unsafe_walks"]),
+        "walks": metrics.bootstrap_mean_ci(rec["train_active"].sum(axis=1)),  # walks made (stops at convergence)
+        # the kept impedance's stage cost over its 10 walks (x^T R_x x: nothing is applied there)
+        "kept_cost": metrics.bootstrap_mean_ci(kp["stage_cost"]),
+    }
+
+
+def paired(ref: dict, other: dict, budget: int) -> dict:
+    """The method against cmarl on the same (seed, row) trials: paired mean difference (other -
+    cmarl) with its bootstrap CI beside McNemar's exact test (successes) or Wilcoxon's
+    signed-rank test (counts and costs)."""
+    ia, ib = paper.pair_index(ref, other)
+    out = {"pairs": int(ia.size)}
+    for split in ("eval", "kept"):
+        a, b = metrics.per_trial(ref, split)["success"][ia], metrics.per_trial(other, split)["success"][ib]
+        t = paper.mcnemar_exact(b, a)
+        out[f"{split}_success"] = {"diff": t["mean_diff"], "p": t["p"], "discordant": t["discordant"]}
+    ta, tb = metrics.per_trial(ref, "train"), metrics.per_trial(other, "train")
+    t = paper.wilcoxon(tb["unsafe_walks"][ib], ta["unsafe_walks"][ia])
+    out["unsafe_walks"] = {"diff": t["mean_diff"], "p": t["p"]}
+    ka, kb = metrics.per_trial(ref, "kept")["stage_cost"][ia], metrics.per_trial(other, "kept")["stage_cost"][ib]
+    t = paper.wilcoxon(kb, ka)
+    out["kept_cost"] = {"diff": t["mean_diff"], "p": t["p"]}
+    censor = lambda c: np.where(np.isfinite(c), c, budget + 1.0)
+    t = paper.wilcoxon(censor(tb["convergence_steps"][ib]), censor(ta["convergence_steps"][ia]))
+    out["walks_to_convergence"] = {"diff": t["mean_diff"], "p": t["p"], "censored_at": budget + 1}
+    return out
+
+
+def curve(rec: dict) -> list:
+    """Fraction of trials converged by walk w (w = 1 .. budget): training convergence."""
+    conv = metrics.per_trial(rec, "train")["convergence_steps"]
+    steps = rec["train_active"].shape[1]
+    w = np.arange(1, steps + 1)
+    return np.mean(np.where(np.isfinite(conv)[:, None], conv[:, None] <= w[None, :], False), axis=0).tolist()
+
+
+def speed(runs: Path, folder: str, task: str = "level") -> dict:
+    """Walks per second of each method's study in the same sweep (one process): walks made
+    (learning steps while active) over the chunks' run time, compile time apart."""
+    summ = json.loads((runs / folder / "summary.json").read_text())
+    out = {}
+    for algo in ALGOS:
+        g = summ["groups"].get(f"{algo}-{task}")
+        if g is None:
+            continue
+        t = g["timing"]["0"]
+        rec = _load(runs, folder, algo, task)
+        walked = int(rec["train_active"].sum())
+        out[algo] = {"walks": walked, "run_s": t["run_s"], "walks_per_s": walked / t["run_s"],
+                     "lane_steps_per_s": t["simulated_lane_steps"] / t["run_s"], "compile_s": t["compile_s"],
+                     "devices": t["devices"]}
+    return out
+
+
+def collect(runs: Path) -> dict:
+    data = {"reference": REFERENCE, "budgets": list(BUDGETS), "studies": {}}
+    for (iset, task), pattern in STUDIES.items():
+        key = f"{iset}/{task}"
+        study = {"set": iset, "task": task, "budgets": {}}
+        for b in BUDGETS:
+            folder = pattern.format(b=b)
+            recs = {a: _load(runs, folder, a, task) for a in ALGOS}
+            steps = {a: r["train_active"].shape[1] for a, r in recs.items()}
+            if set(steps.values()) != {b}:
+                raise ValueError(f"{runs / folder}: expected {b} walks per trial, got {steps}")
+            study["budgets"][str(b)] = {
+                "folder": folder,
+                "rows": {a: row(r, b) for a, r in recs.items()},
+                "paired": {a: paired(recs[REFERENCE], r, b) for a, r in recs.items() if a != REFERENCE},
+                **({"curves": {a: curve(r) for a, r in recs.items()}} if b == max(BUDGETS) else {}),
+            }
+        data["studies"][key] = study
+    data["speed"] = {"folder": STUDIES[("pm10", "level")].format(b=max(BUDGETS)),
+                     "task": "level", "methods": speed(runs, STUDIES[("pm10", "level")].format(b=max(BUDGETS)))}
+    data["recommendation"] = recommend(data)
+    return data
+
+
+# ----------------------------------------------------------------------------- the verdict
+
+
+def recommend(data: dict) -> dict:
+    """Per budget, pooled over the studies: the methods whose kept-impedance success is not
+    clearly below the best's (their Clopper-Pearson upper bound reaches the best rate), and of
+    those the one with the fewest unsafe walks per trial: on a person an unsafe walk is a
+    stumble, so between methods that keep a working impedance as often, the safer one."""
+    out = {}
+    for b in map(str, BUDGETS):
+        pooled = {}
+        for a in ALGOS:
+            k = sum(s["budgets"][b]["rows"][a]["kept_success"]["k"] for s in data["studies"].values())
+            n = sum(s["budgets"][b]["rows"][a]["kept_success"]["n"] for s in data["studies"].values())
+            unsafe = float(np.mean([s["budgets"][b]["rows"][a]["unsafe_walks"]["mean"] for s in data["studies"].values()]))
+            pooled[a] = {**_prop(np.r_[np.ones(k), np.zeros(n - k)]), "unsafe_walks": unsafe}
+        by_success = sorted(ALGOS, key=lambda a: (-pooled[a]["rate"], pooled[a]["unsafe_walks"]))
+        top = pooled[by_success[0]]["rate"]
+        tied = [a for a in by_success if pooled[a]["ci95"][1] >= top]
+        pick = min(tied, key=lambda a: pooled[a]["unsafe_walks"])
+        out[b] = {"pooled": pooled, "order": by_success, "most_successful": by_success[0], "not_clearly_worse": tied,
+                  "best": pick}
+    return out
+
+
+# ----------------------------------------------------------------------------- markdown
+
+
+def _rate(p: dict) -> str:
+    lo, hi = p["ci95"]
+    return f"{p['k']}/{p['n']} [{lo:.2f}, {hi:.2f}]"
+
+
+def _mean_ci(d: dict, fmt: str = ".2f") -> str:
+    if d["mean"] is None:
+        return "–"
+    lo, hi = d["ci95"]
+    return f"{d['mean']:{fmt}} [{lo:{fmt}}, {hi:{fmt}}]"
+
+
+def _walks(m, budget: int) -> str:
+    return f"> {budget}" if m is None else f"{m:.0f}"
+
+
+def _diff(d: dict, fmt: str = "+.2f") -> str:
+    m = d["diff"]
+    if m["mean"] is None:
+        return "–"
+    lo, hi = m["ci95"]
+    return f"{m['mean']:{fmt}} [{lo:{fmt}}, {hi:{fmt}}], p {d['p']:.2g}"
+
+
+def render_table(data: dict) -> str:
+    lines = []
+    for key, s in data["studies"].items():
+        for b in map(str, data["budgets"]):
+            e = s["budgets"][b]
+            lines += [f"**{s['task']}, {SET_NAMES[s['set']]} set, {b} walks** (`runs/{e['folder']}`; "
+                      f"{e['rows'][REFERENCE]['trials']} trials per method: 16 seeds × rows 0–9)", "",
+                      "| method | evaluation-pass success | kept-impedance success | converged in training | "
+                      "median walks to convergence | median walks to the band | unsafe walks per trial | "
+                      "kept impedance's stage cost | Δ kept success vs cmarl | Δ unsafe walks vs cmarl |",
+                      "|---|---|---|---|---|---|---|---|---|---|"]
+            for a in ALGOS:
+                r = e["rows"][a]
+                p = e["paired"].get(a)
+                lines.append(
+                    f"| {paper.algo_label(a)} | {_rate(r['eval_success'])} | {_rate(r['kept_success'])} | "
+                    f"{_rate(r['converged'])} | {_walks(r['walks_to_convergence_median'], int(b))} | "
+                    f"{_walks(r['walks_to_band_median'], int(b))} | {_mean_ci(r['unsafe_walks'])} | "
+                    f"{_mean_ci(r['kept_cost'], '.3f')} | {_diff(p['kept_success']) if p else 'reference'} | "
+                    f"{_diff(p['unsafe_walks']) if p else 'reference'} |")
+            lines.append("")
+    lines += ["Success: k/n [Clopper–Pearson 95 %]. Other intervals: percentile bootstrap 95 % of the mean "
+              "(10,000 resamples). Δ: the method minus cmarl over the same (seed, row) pairs, paired mean "
+              "difference [bootstrap 95 %] and the p-value of McNemar's exact test (successes) or Wilcoxon's "
+              "signed-rank test (unsafe walks). A median of walks is over all trials, those that never got there "
+              "counted beyond the budget (\"> budget\": fewer than half did). Stage cost: x^T R_x x / 25 per "
+              "phase over the kept impedance's 10 walks. Unsafe walk: a phase beyond its failure bound or no "
+              "usable gait, while tuning.", ""]
+    return "\n".join(lines)
+
+
+def render_speed(data: dict) -> str:
+    sp = data["speed"]
+    lines = [f"Walks per second of each method's level-ground study in the same sweep (`runs/{sp['folder']}`, one "
+             "process, this machine's 2 CPU cores as 2 host devices): walks made while tuning over the chunks' run "
+             "time; compile time apart. A converged trial stops walking, so a method that converges early makes "
+             "fewer walks (\"walks made\") and its batch shrinks (compaction).", "",
+             "| method | walks made | run time (s) | walks per second | compile (s) |", "|---|---|---|---|---|"]
+    for a, m in sp["methods"].items():
+        lines.append(f"| {paper.algo_label(a)} | {m['walks']} | {m['run_s']:.1f} | {m['walks_per_s']:.0f} | "
+                     f"{m['compile_s']:.1f} |")
+    ref, c = sp["methods"].get(REFERENCE), sp["methods"].get("cmaes")
+    if ref and c:
+        lines += ["", f"cmaes against cmarl in the same run: {c['walks_per_s'] / ref['walks_per_s']:.2f}× the walks "
+                      "per second."]
+    return "\n".join(lines) + "\n"
+
+
+def render_recommendation(data: dict) -> str:
+    lines = []
+    for b, r in data["recommendation"].items():
+        p = r["pooled"]
+        best, top = r["best"], r["most_successful"]
+        ranking = ", ".join(f"{a} {p[a]['k']}/{p[a]['n']}" for a in r["order"])
+        f = lambda a: f"{p[a]['rate']:.2f} [{p[a]['ci95'][0]:.2f}, {p[a]['ci95'][1]:.2f}]"
+        others = [a for a in r["not_clearly_worse"] if a not in (best, top)]
+        line = (f"- **{b} walks: use {best}.** Its kept impedance held the band in {p[best]['k']} of {p[best]['n']} "
+                f"trials pooled over the {len(data['studies'])} studies ({f(best)}), with "
+                f"{p[best]['unsafe_walks']:.1f} unsafe walks per trial (mean over the studies).")
+        if best != top:
+            line += (f" The most successful, {top} ({f(top)}), is not clearly better (its rate is inside "
+                     f"{best}'s interval) and made {p[top]['unsafe_walks']:.1f} unsafe walks per trial.")
+        if others:
+            line += " Not clearly worse than the most successful either: " + ", ".join(
+                f"{a} ({f(a)}, {p[a]['unsafe_walks']:.1f} unsafe)" for a in others) + "."
+        lines.append(line)
+        lines.append(f"  All, by kept-impedance success: {ranking}.")
+    return "\n".join(lines) + "\n"
+
+
+def render(data: dict) -> dict:
+    return {"table": render_table(data), "speed": render_speed(data), "recommendation": render_recommendation(data)}
+
+
+# ----------------------------------------------------------------------------- figure
+
+
+def figure(data: dict, path: Path) -> Path:
+    """Training convergence against walks for every method (one panel per study, 300-walk
+    sweeps), with each budget's kept-impedance success and its Clopper-Pearson interval."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from matplotlib.lines import Line2D
+
+    studies = list(data["studies"].items())
+    ncol = 3
+    nrow = -(-(len(studies) + 1) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol, 3.9 * nrow), squeeze=False)
+    axes = axes.ravel()
+    top = str(max(data["budgets"]))
+    for ax, (key, s) in zip(axes, studies):
+        for i, a in enumerate(ALGOS):
+            colour = f"C{i}"
+            c = np.asarray(s["budgets"][top]["curves"][a])
+            ax.step(np.arange(1, c.size + 1), c, where="post", color=colour, lw=1.8,
+                    ls="--" if a in TUNERS else "-")
+            for b in map(str, data["budgets"]):
+                k = s["budgets"][b]["rows"][a]["kept_success"]
+                x = int(b) * (1.0 + 0.035 * (i - 3))  # side by side around the budget
+                ax.errorbar([x], [k["rate"]], yerr=[[k["rate"] - k["ci95"][0]], [k["ci95"][1] - k["rate"]]],
+                            fmt="o", color=colour, ms=4.5, capsize=2, lw=1)
+        ax.set_xscale("log")
+        ax.set_xlim(8, int(top) * 1.25)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlabel("walks (one gait cycle each; log scale)")
+        ax.set_ylabel("fraction of the 160 trials")
+        ax.set_title(f"{s['task']}, {SET_NAMES[s['set']]} starts", fontsize=10)
+        ax.grid(alpha=0.3)
+    for ax in axes[len(studies):]:
+        ax.axis("off")
+    handles = [Line2D([], [], color=f"C{i}", lw=1.8, ls="--" if a in TUNERS else "-", label=paper.algo_label(a))
+               for i, a in enumerate(ALGOS)]
+    handles += [Line2D([], [], color="0.3", lw=1.8, label="converged in training by walk w (300-walk sweeps)"),
+                Line2D([], [], color="0.3", marker="o", ls="none",
+                       label="kept-impedance success after 50 and 300 walks,\nClopper–Pearson 95 % (its own sweep)")]
+    axes[len(studies)].legend(handles=handles, loc="center", fontsize=9, frameon=False)
+    fig.suptitle("Learners (solid) and black-box tuners (dashed), walk for walk. Converged: every phase in the band "
+                 "in ≥ 7 of the last 10 walks while tuning.\nKept impedance: the final impedance walked 10× with "
+                 "sensor noise, every phase in the band in ≥ 7 of them", fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    from hpcjax import io
+
+    import io as _io
+
+    buf = _io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    io.atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+def main(argv=None) -> int:
+    import sys
+
+    import hpcjax
+    from hpcjax import io
+
+    hpcjax.configure()
+    p = argparse.ArgumentParser(prog="python -m hpcjax.report.tuner_study", description=__doc__.split("\n\n")[0])
+    p.add_argument("--runs", default="runs", help="folder holding the tuners_* sweeps")
+    p.add_argument("--out", default="docs/results")
+    p.add_argument("--readme", default="README.md", help="README whose generated blocks are refreshed ('': none)")
+    p.add_argument("--figure", default="docs/figure_tuners.png")
+    a = p.parse_args(argv)
+    try:
+        data = json.loads(json.dumps(collect(Path(a.runs))))
+    except (ValueError, OSError) as e:
+        print(f"tuner_study: error: {e}", file=sys.stderr)
+        return 2
+    out = Path(a.out)
+    io.atomic_write_json(out / "tuner_study.json", data)
+    for name, md in render(data).items():
+        io.atomic_write_text(out / f"tuner_{name}.md", md)
+        if a.readme and Path(a.readme).is_file():
+            readme.fill_file(Path(a.readme), f"{out.as_posix()}/tuner_{name}.md", md)
+    print(f"wrote {figure(data, Path(a.figure))}")
+    print(render_recommendation(data))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
