@@ -65,13 +65,16 @@ def test_the_recommendation_is_read_from_the_numbers():
         rows = {a: {"kept_success": {"k": k, "n": 10}, "unsafe_walks": {"mean": u}} for a, (k, u) in rates.items()}
         return {"budgets": {"50": {"rows": rows}, "300": {"rows": rows}}}
 
+    nothing = study({a: (0, 10.0) for a in tuner_study.ALGOS})  # no method kept anything: left out
+
     rates = {a: (1, 0.0) for a in tuner_study.ALGOS}
     rates["cmarl"] = (9, 5.0)  # the most successful, with the most unsafe walks
     rates["cmaes"] = (8, 1.0)  # not clearly worse, safer: the pick
     rates["random"] = (2, 0.0)  # the safest, but clearly less successful
-    rec = tuner_study.recommend({"studies": {"a": study(rates), "b": study(rates)}})
+    rec = tuner_study.recommend({"studies": {"a": study(rates), "b": study(rates), "c": nothing}})
     for b in ("50", "300"):
+        assert rec[b]["left_out"] == ["c"] and rec[b]["pooled"]["cmaes"]["unsafe_walks"] == 1.0
         assert rec[b]["most_successful"] == "cmarl" and rec[b]["best"] == "cmaes"
         assert set(rec[b]["not_clearly_worse"]) == {"cmarl", "cmaes"}
-    md = tuner_study.render_recommendation({"recommendation": rec, "studies": {"a": 0, "b": 0}})
+    md = tuner_study.render_recommendation({"recommendation": rec})
     assert "use cmaes.**" in md and "16 of 20" in md and "cmarl (0.90" in md

@@ -198,3 +198,19 @@ def test_jacobi_eigh_matches_lapack():
         np.testing.assert_allclose(np.sort(w), np.linalg.eigvalsh(c), rtol=0, atol=1e-13 * np.abs(c).max())
         np.testing.assert_allclose(v @ np.diag(w) @ v.T, c, rtol=0, atol=1e-13 * np.abs(c).max())
         np.testing.assert_allclose(v.T @ v, np.eye(12), rtol=0, atol=1e-13)
+
+
+def test_speed_benchmark_measures_every_method_on_equal_walks(tmp_path):
+    """benchmarks/tuners.py on a small case: each method makes trials x walks walks, timed."""
+    import json
+
+    out = tmp_path / "speed.json"
+    r = subprocess.run([sys.executable, str(Path(__file__).resolve().parents[1] / "benchmarks" / "tuners.py"),
+                        "--json", str(out), "--trials", "2", "--walks", "3", "--algos", "cmaes,random"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(out.read_text())
+    assert d["trials"] == 2 and d["walks_per_trial"] == 3 and set(d["methods"]) == {"cmaes", "random"}
+    for m in d["methods"].values():
+        assert m["walks"] == 6 and m["run_s"] > 0 and m["compile_s"] > 0
+        assert m["walks_per_s"] == m["walks"] / m["run_s"] and m["walks_per_s_with_compile"] < m["walks_per_s"]

@@ -1,6 +1,6 @@
 """Issue 23's comparison, walk for walk: the four learners (cmarl, single, coma, maddpg) and the
 three black-box tuners (cmaes, random, coord) on the same trials, budgets of 300 and 50 walks,
-read from the sweeps of experiments/tuners_*.toml. Writes docs/results/tuner_study.json, the
+read from the sweeps of experiments/tuners_*.toml, and their speed from benchmarks/tuners.py. Writes docs/results/tuner_study.json, the
 README's blocks (docs/results/tuner_{table,speed,recommendation}.md) and docs/figure_tuners.png.
 
 Two ways of judging a trial, named apart: the evaluation pass (the learned policy restarted
@@ -99,25 +99,19 @@ def curve(rec: dict) -> list:
     return np.mean(np.where(np.isfinite(conv)[:, None], conv[:, None] <= w[None, :], False), axis=0).tolist()
 
 
-def speed(runs: Path, folder: str, task: str = "level") -> dict:
-    """Walks per second of each method's study in the same sweep (one process): walks made
-    (learning steps while active) over the chunks' run time, compile time apart."""
-    summ = json.loads((runs / folder / "summary.json").read_text())
-    out = {}
-    for algo in ALGOS:
-        g = summ["groups"].get(f"{algo}-{task}")
-        if g is None:
-            continue
-        t = g["timing"]["0"]
-        rec = _load(runs, folder, algo, task)
-        walked = int(rec["train_active"].sum())
-        out[algo] = {"walks": walked, "run_s": t["run_s"], "walks_per_s": walked / t["run_s"],
-                     "lane_steps_per_s": t["simulated_lane_steps"] / t["run_s"], "compile_s": t["compile_s"],
-                     "devices": t["devices"]}
-    return out
+SPEED_FILE = "docs/results/tuner_benchmark.json"  # written by benchmarks/tuners.py --json
 
 
-def collect(runs: Path) -> dict:
+def speed(path: Path) -> dict:
+    """benchmarks/tuners.py's measurement: every method on the same trials and walks, one after
+    another in one process (the sweeps' own timings ran beside other jobs, so they are not used)."""
+    d = json.loads(Path(path).read_text())
+    if set(d.get("methods", {})) != set(ALGOS):
+        raise ValueError(f"{path}: not a benchmarks/tuners.py result for {', '.join(ALGOS)}")
+    return d
+
+
+def collect(runs: Path, speed_file: Path = Path(SPEED_FILE)) -> dict:
     data = {"reference": REFERENCE, "budgets": list(BUDGETS), "studies": {}}
     for (iset, task), pattern in STUDIES.items():
         key = f"{iset}/{task}"
@@ -135,8 +129,7 @@ def collect(runs: Path) -> dict:
                 **({"curves": {a: curve(r) for a, r in recs.items()}} if b == max(BUDGETS) else {}),
             }
         data["studies"][key] = study
-    data["speed"] = {"folder": STUDIES[("pm10", "level")].format(b=max(BUDGETS)),
-                     "task": "level", "methods": speed(runs, STUDIES[("pm10", "level")].format(b=max(BUDGETS)))}
+    data["speed"] = speed(speed_file)
     data["recommendation"] = recommend(data)
     return data
 
@@ -151,18 +144,21 @@ def recommend(data: dict) -> dict:
     stumble, so between methods that keep a working impedance as often, the safer one."""
     out = {}
     for b in map(str, BUDGETS):
+        # a study where no method kept a working impedance says nothing about the choice
+        used = {key: s for key, s in data["studies"].items()
+                if any(r["kept_success"]["k"] for r in s["budgets"][b]["rows"].values())}
         pooled = {}
         for a in ALGOS:
-            k = sum(s["budgets"][b]["rows"][a]["kept_success"]["k"] for s in data["studies"].values())
-            n = sum(s["budgets"][b]["rows"][a]["kept_success"]["n"] for s in data["studies"].values())
-            unsafe = float(np.mean([s["budgets"][b]["rows"][a]["unsafe_walks"]["mean"] for s in data["studies"].values()]))
+            k = sum(s["budgets"][b]["rows"][a]["kept_success"]["k"] for s in used.values())
+            n = sum(s["budgets"][b]["rows"][a]["kept_success"]["n"] for s in used.values())
+            unsafe = float(np.mean([s["budgets"][b]["rows"][a]["unsafe_walks"]["mean"] for s in used.values()]))
             pooled[a] = {**_prop(np.r_[np.ones(k), np.zeros(n - k)]), "unsafe_walks": unsafe}
         by_success = sorted(ALGOS, key=lambda a: (-pooled[a]["rate"], pooled[a]["unsafe_walks"]))
         top = pooled[by_success[0]]["rate"]
         tied = [a for a in by_success if pooled[a]["ci95"][1] >= top]
         pick = min(tied, key=lambda a: pooled[a]["unsafe_walks"])
         out[b] = {"pooled": pooled, "order": by_success, "most_successful": by_success[0], "not_clearly_worse": tied,
-                  "best": pick}
+                  "best": pick, "studies": list(used), "left_out": [k for k in data["studies"] if k not in used]}
     return out
 
 
@@ -226,18 +222,21 @@ def render_table(data: dict) -> str:
 
 def render_speed(data: dict) -> str:
     sp = data["speed"]
-    lines = [f"Walks per second of each method's level-ground study in the same sweep (`runs/{sp['folder']}`, one "
-             "process, this machine's 2 CPU cores as 2 host devices): walks made while tuning over the chunks' run "
-             "time; compile time apart. A converged trial stops walking, so a method that converges early makes "
-             "fewer walks (\"walks made\") and its batch shrinks (compaction).", "",
-             "| method | walks made | run time (s) | walks per second | compile (s) |", "|---|---|---|---|---|"]
-    for a, m in sp["methods"].items():
-        lines.append(f"| {paper.algo_label(a)} | {m['walks']} | {m['run_s']:.1f} | {m['walks_per_s']:.0f} | "
-                     f"{m['compile_s']:.1f} |")
-    ref, c = sp["methods"].get(REFERENCE), sp["methods"].get("cmaes")
-    if ref and c:
-        lines += ["", f"cmaes against cmarl in the same run: {c['walks_per_s'] / ref['walks_per_s']:.2f}× the walks "
-                      "per second."]
+    lines = [f"Walks per second, every method on the same {sp['trials']} trials (level ground, the authors' human) for "
+             f"{sp['walks_per_trial']} walks each with stop-on-convergence off, so each makes the same walks; one "
+             f"process on {sp['devices']} host devices, one method after another (`python3 benchmarks/tuners.py "
+             f"--json {SPEED_FILE}`; 1-minute load {sp['load_avg_1min_start']:.2f} at the start, "
+             f"{sp['load_avg_1min_end']:.2f} at the end). The compile is of the learning chunk, with an empty "
+             "persistent cache unless it held the program.", "",
+             "| method | walks | compile (s) | run (s) | walks per second | walks per second, compile counted |",
+             "|---|---|---|---|---|---|"]
+    for a in ALGOS:
+        m = sp["methods"][a]
+        lines.append(f"| {paper.algo_label(a)} | {m['walks']} | {m['compile_s']:.1f} | {m['run_s']:.1f} | "
+                     f"{m['walks_per_s']:.0f} | {m['walks_per_s_with_compile']:.0f} |")
+    ref, c = sp["methods"][REFERENCE], sp["methods"]["cmaes"]
+    lines += ["", f"cmaes against cmarl in the same run: {c['walks_per_s'] / ref['walks_per_s']:.2f}× the walks per "
+                  f"second ({c['walks_per_s_with_compile'] / ref['walks_per_s_with_compile']:.2f}× with compile counted)."]
     return "\n".join(lines) + "\n"
 
 
@@ -250,16 +249,17 @@ def render_recommendation(data: dict) -> str:
         f = lambda a: f"{p[a]['rate']:.2f} [{p[a]['ci95'][0]:.2f}, {p[a]['ci95'][1]:.2f}]"
         others = [a for a in r["not_clearly_worse"] if a not in (best, top)]
         line = (f"- **{b} walks: use {best}.** Its kept impedance held the band in {p[best]['k']} of {p[best]['n']} "
-                f"trials pooled over the {len(data['studies'])} studies ({f(best)}), with "
-                f"{p[best]['unsafe_walks']:.1f} unsafe walks per trial (mean over the studies).")
+                f"trials pooled over {', '.join(r['studies'])} ({f(best)}), with "
+                f"{p[best]['unsafe_walks']:.1f} unsafe walks per trial (mean over those studies).")
         if best != top:
             line += (f" The most successful, {top} ({f(top)}), is not clearly better (its rate is inside "
                      f"{best}'s interval) and made {p[top]['unsafe_walks']:.1f} unsafe walks per trial.")
         if others:
-            line += " Not clearly worse than the most successful either: " + ", ".join(
+            line += (" Also not clearly below " + ("it" if best == top else top) + ": ") + ", ".join(
                 f"{a} ({f(a)}, {p[a]['unsafe_walks']:.1f} unsafe)" for a in others) + "."
         lines.append(line)
-        lines.append(f"  All, by kept-impedance success: {ranking}.")
+        lines.append(f"  All, by kept-impedance success: {ranking}." + (
+            f" Left out, as no method kept a working impedance there: {', '.join(r['left_out'])}." if r["left_out"] else ""))
     return "\n".join(lines) + "\n"
 
 
@@ -340,9 +340,10 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="docs/results")
     p.add_argument("--readme", default="README.md", help="README whose generated blocks are refreshed ('': none)")
     p.add_argument("--figure", default="docs/figure_tuners.png")
+    p.add_argument("--speed", default=SPEED_FILE, help="benchmarks/tuners.py --json's output")
     a = p.parse_args(argv)
     try:
-        data = json.loads(json.dumps(collect(Path(a.runs))))
+        data = json.loads(json.dumps(collect(Path(a.runs), Path(a.speed))))
     except (ValueError, OSError) as e:
         print(f"tuner_study: error: {e}", file=sys.stderr)
         return 2
