@@ -6,7 +6,7 @@ another (issue 23: is a CMA-ES study as fast to sweep as a dHDP one?).
 Each method trains the same trials (16 seeds x rows 0-9 of the ±10 % set by default, level
 ground, protocol `authors`, the authors' physical human) for --walks walks with
 stop_on_convergence off, so every method makes exactly trials x walks walks, through the
-engine (hpcjax.run.engine.train: one shard_map'd vmap over all local devices, chunks of 25).
+engine (hpcjax.run.engine.train: one shard_map'd vmap over all local devices, chunks of up to 25).
 Per method: compile_s (the chunk's compile, cold unless the persistent cache holds it),
 run_s (the chunks' execution), walks_per_s = walks / run_s and, counting compile,
 walks_per_s_with_compile = walks / (compile_s + run_s). The 1-minute load average is recorded
@@ -53,7 +53,7 @@ def main(argv=None) -> int:
     out = {"trials": len(trials), "walks_per_trial": a.walks, "task": "level", "devices": mesh.size,
            "load_avg_1min_start": os.getloadavg()[0], "methods": {}}
     for name in a.algos.split(","):
-        r = engine.train(cfg, registry.get(name), trials, chunk=25, mesh=mesh)
+        r = engine.train(cfg, registry.get(name), trials, chunk=specs.default_chunk(a.walks), mesh=mesh)
         t = r.timing
         walks = int(np.asarray(r.records.active).sum())
         out["methods"][name] = {"walks": walks, "compile_s": t["compile_s"], "run_s": t["run_s"],

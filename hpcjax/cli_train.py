@@ -50,6 +50,7 @@ def _train(args) -> int:
     spec = specs.for_train(algo=args.algo, task=args.task, impedances=args.impedances, rows=args.rows,
                            seeds=args.seeds, seed0=args.seed0, steps=args.steps, chunk=args.chunk,
                            checkpoint_every=args.checkpoint_every, eval_steps=args.eval_steps,
+                           keep_walks=args.keep_walks,
                            protocol=args.protocol, config=args.config, overrides=config_overrides(args))
     outcome = run.execute(spec, args.out, resume=args.resume, progress=not args.quiet)
     if outcome["skipped"]:
@@ -215,6 +216,9 @@ def add_commands(sub) -> None:
     t.add_argument("--checkpoint-every", type=int, default=1, help="chunks between checkpoints")
     t.add_argument("--eval-steps", type=int, default=specs.DEFAULT_EVAL_STEPS,
                    help="evaluation-pass steps after training (learned policy, no learning or noise); 0: none")
+    t.add_argument("--keep-walks", type=int, default=0,
+                   help="kept-impedance check after training: walks at the impedance the trial keeps, with sensor "
+                        "noise (success: every phase in the band in >= 70 %% of them); 0: none")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(run=_train)
 

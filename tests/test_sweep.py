@@ -220,7 +220,10 @@ def test_every_accepted_key_is_traceable():
         assert jax.tree.map(lambda a: (a.shape, a.dtype), st) == jax.tree.map(lambda a: (a.shape, a.dtype), st2), name
         assert rec.impedance.shape == (2, 2, 12)
         if name == "cmarl":
-            assert jax.eval_shape(p.evaluate, st, hp, task).valid.shape == (2, 2)
+            ev = jax.eval_shape(p.evaluate, st, hp, task)
+            assert set(ev) == {"eval"} and ev["eval"].valid.shape == (2, 2)  # no kept check unless asked
+            kp = engine.Programs(cfg, registry.get(name), w, 2, 2, m, keep_walks=3)
+            assert jax.eval_shape(kp.evaluate, st, hp, task)["kept"].valid.shape == (2, 3)
             assert jax.eval_shape(p.init, keys2, jnp.ones((2, 12)), {}, task).impedance.shape == (2, 12)  # no grid
 
 
@@ -247,9 +250,9 @@ def test_single_process_results_table(single):
     head = (single / "results.csv").read_text().splitlines()[0]
     assert head == ("group,algo,task,trial,seed,impedance_file,row,learn.lr_critic,sim.sensor_noise_deg,"
                     "split,metric,value")
-    assert len(rows) == 2 * 9 * 3 * len(results.METRICS)
+    assert len(rows) == 2 * 9 * 2 * len(results.METRICS)
     assert {(r["group"], r["split"], r["metric"]) for r in rows} == {
-        (g, s, m) for g in GROUPS for s in ("train", "eval", "kept") for m in results.METRICS}
+        (g, s, m) for g in GROUPS for s in ("train", "eval") for m in results.METRICS}
     rec = _records(single, "cmarl-level")
     assert rec["train_impedance"].shape == (9, 6, 12) and rec["eval_impedance"].shape == (9, 2, 12)
     assert rec["trial"].tolist() == list(range(9)) and rec["hp_learn.lr_critic"].tolist() == [0.05] * 3 + [0.1] * 3 + [0.2] * 3
@@ -269,7 +272,9 @@ def test_single_process_results_table(single):
 def _assert_same(a, b, exact: bool, splits=("train", "eval")):
     for gid in GROUPS:
         ra, rb = _records(a, gid), _records(b, gid)
-        keys = [k for k in ra if not k.startswith(tuple(f"{s}_" for s in {"train", "eval"} - set(splits)))]
+        # the kept-impedance check runs with the evaluation pass
+        skip = {"train", "eval", "kept"} - set(splits) - ({"kept"} if "eval" in splits else set())
+        keys = [k for k in ra if not k.startswith(tuple(f"{s}_" for s in skip))]
         assert set(keys) <= set(rb)
         for k in keys:
             x, y = ra[k], rb[k]

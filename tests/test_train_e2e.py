@@ -167,10 +167,10 @@ def test_load_a_train_run(uninterrupted):
     r = hpcjax.load(uninterrupted)
     assert r.kind == "run" and r.summary["cmarl"]["train"]["trials"] == 4
     t, s = r.trials, r.steps
-    assert set(t["split"]) == {"train", "eval", "kept"} and set(t["seed"]) == {0, 1} and set(t["row"]) == {0, 1}
-    assert len(t) == 4 * 3 * 9 and set(t["metric"]) >= {"success", "diverged", "unsafe_walks"}
+    assert set(t["split"]) == {"train", "eval"} and set(t["seed"]) == {0, 1} and set(t["row"]) == {0, 1}
+    assert len(t) == 4 * 2 * 9 and set(t["metric"]) >= {"success", "diverged", "unsafe_walks"}
     assert (t["algo"] == "cmarl").all() and (t["task"] == "level").all()
-    assert len(s) == 4 * (60 + 4 + 10) * 7 and s["step"].min() == 1 and s["step"].max() == 60
+    assert len(s) == 4 * (60 + 4) * 7 and s["step"].min() == 1 and s["step"].max() == 60
     rate = t.query("split == 'train' and metric == 'success'")["value"].mean()
     assert rate == r.summary["cmarl"]["train"]["success_rate"]["mean"]
     written = pd.read_csv(uninterrupted / "trials.csv")

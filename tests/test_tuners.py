@@ -153,7 +153,7 @@ def test_the_kept_impedance_check_walks_what_the_tuner_keeps(walker):
 
 
 ARGS = ["--seeds", "1", "--impedances", str(ref.ROOT / "initial_impedances_pm10.csv"), "--rows", "0:2",
-        "--steps", "15", "--chunk", "3", "--eval-steps", "2", "--quiet"]
+        "--steps", "15", "--chunk", "3", "--eval-steps", "2", "--keep-walks", "3", "--quiet"]
 
 
 def _records(out):
@@ -161,7 +161,9 @@ def _records(out):
         return {k: z[k] for k in z.files}
 
 
-@pytest.mark.parametrize("name", TUNERS)
+# cmaes in the quick tier; random and coord (the same path, another learner state) in the slow one
+@pytest.mark.parametrize("name", ["cmaes", pytest.param("random", marks=pytest.mark.slow),
+                                  pytest.param("coord", marks=pytest.mark.slow)])
 def test_train_a_tuner_killed_and_resumed_is_bit_identical(name, tmp_path):
     """15 walks (CMA-ES: across a generation's end) in chunks of 3, killed after the first
     checkpoint and resumed: the records (training, evaluation pass, kept check) of an
@@ -200,6 +202,7 @@ def test_jacobi_eigh_matches_lapack():
         np.testing.assert_allclose(v.T @ v, np.eye(12), rtol=0, atol=1e-13)
 
 
+@pytest.mark.slow
 def test_speed_benchmark_measures_every_method_on_equal_walks(tmp_path):
     """benchmarks/tuners.py on a small case: each method makes trials x walks walks, timed."""
     import json
@@ -214,3 +217,16 @@ def test_speed_benchmark_measures_every_method_on_equal_walks(tmp_path):
     for m in d["methods"].values():
         assert m["walks"] == 6 and m["run_s"] > 0 and m["compile_s"] > 0
         assert m["walks_per_s"] == m["walks"] / m["run_s"] and m["walks_per_s_with_compile"] < m["walks_per_s"]
+
+
+def test_keep_walks_needs_the_evaluation_pass():
+    from hpcjax.run import spec as specs
+
+    imp = str(ref.ROOT / "initial_impedances_pm10.csv")
+    with pytest.raises(ValueError, match="--keep-walks 10: the kept-impedance check runs with the evaluation pass"):
+        specs.for_train(algo="cmaes", task="level", impedances=imp, rows="0", steps=4, eval_steps=0, keep_walks=10)
+    with pytest.raises(ValueError, match="--keep-walks"):
+        specs.for_train(algo="cmaes", task="level", impedances=imp, rows="0", steps=4, keep_walks=-1)
+    s = specs.for_train(algo="cmaes", task="level", impedances=imp, rows="0", steps=4, keep_walks=10)
+    assert s.keep_walks == 10 and s.to_dict()["keep_walks"] == 10
+    assert "keep_walks" not in specs.for_train(algo="cmaes", task="level", impedances=imp, rows="0", steps=4).to_dict()

@@ -98,7 +98,7 @@ def test_help_shows_defaults_and_choices(capsys):
                            ("sweep", ["--set KEY=VALUE"]), ("reproduce", ["--set KEY=VALUE"]),
                            ("simulate", ["(default: 1)", "{trapezoid,euler}", "(default: trapezoid)"])]:
         assert cli.main([command, "--help"]) == 0
-        out = capsys.readouterr().out
+        out = " ".join(capsys.readouterr().out.split())  # argparse wraps long help lines
         for s in shown:
             assert s in out, (command, s)
 

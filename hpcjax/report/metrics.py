@@ -79,15 +79,17 @@ def per_trial(rec: dict, prefix: str = "train", window: int = 10) -> dict:
         band = rec["eval_band"] if "eval_band" in rec else rec["eval_status"] == 1
         held = np.sum(band[:, -window:], axis=1) >= CONV_MIN
         out["success"] = np.all(held, axis=-1).astype(np.float64)
-    if prefix == "kept":  # the kept impedance held: every phase in the band in >= 7 of its walks
-        held = np.sum(rec["kept_band"], axis=1) >= CONV_MIN
+    if prefix == "kept":  # the kept impedance held: every phase in the band in >= 70 % of its walks (7 of 10)
+        band = rec["kept_band"]
+        held = np.sum(band, axis=1) >= np.ceil(CONV_MIN / 10 * band.shape[1] - 1e-9)
         out["success"] = np.all(held, axis=-1).astype(np.float64)
     out["safety_resets"] = rec[f"{prefix}_reset"].any(axis=-1).sum(axis=1).astype(np.float64)
-    unsafe = (rec[f"{prefix}_status"] == -1).any(axis=-1) | ~rec[f"{prefix}_valid"].astype(bool)
-    out["unsafe_walks"] = np.sum(unsafe & active, axis=1).astype(np.float64)
-    in_band = rec[f"{prefix}_band"].all(axis=-1) if f"{prefix}_band" in rec else (rec[f"{prefix}_status"] == 1).all(-1)
-    first = np.argmax(in_band & active, axis=1)
-    out["walks_to_band"] = np.where((in_band & active).any(axis=1), first + 1, np.nan).astype(np.float64)
+    if f"{prefix}_status" in rec:  # (records written before these metrics may lack the status)
+        unsafe = (rec[f"{prefix}_status"] == -1).any(axis=-1) | ~rec[f"{prefix}_valid"].astype(bool)
+        out["unsafe_walks"] = np.sum(unsafe & active, axis=1).astype(np.float64)
+        in_band = rec[f"{prefix}_band"].all(axis=-1) if f"{prefix}_band" in rec else (rec[f"{prefix}_status"] == 1).all(-1)
+        first = np.argmax(in_band & active, axis=1)
+        out["walks_to_band"] = np.where((in_band & active).any(axis=1), first + 1, np.nan).astype(np.float64)
     if f"{prefix}_diverged" in rec:
         out["diverged"] = rec[f"{prefix}_diverged"].any(axis=1).astype(np.float64)
     return out

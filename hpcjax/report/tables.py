@@ -84,7 +84,7 @@ def trials_frame(rec: dict, meta: dict):
     parts = []
     for s in _splits(rec):
         per = metrics.per_trial(rec, s)
-        for m in TRIAL_METRICS + (("diverged",) if "diverged" in per else ()):  # as in results.csv
+        for m in [m for m in TRIAL_METRICS if m in per] + (["diverged"] if "diverged" in per else []):  # as in results.csv
             parts.append(base.assign(split=s, metric=m, value=np.asarray(per[m], np.float64)))
     return pd.concat(parts, ignore_index=True) if parts else base.iloc[:0]
 

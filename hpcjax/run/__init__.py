@@ -129,7 +129,8 @@ def _execute(spec, out, st, todo, mesh, layout, *, resume, progress, log):
         algo = registry.get(g.algo)
         key = (g.variant, g.algo) if spec.task_input == "traced" else g.id
         if key not in programs:
-            programs[key] = engine.Programs(cfg, algo, walker, spec.chunk, spec.eval_steps, mesh, spec.task_input)
+            programs[key] = engine.Programs(cfg, algo, walker, spec.chunk, spec.eval_steps, mesh, spec.task_input,
+                                            keep_walks=spec.keep_walks)
         group_bar = bar or engine.ProgressBar(
             len(trials) * per_trial, done=0, label=g.id if spec.layout == "studies" else g.algo, enabled=progress)
         t_group = time.perf_counter()

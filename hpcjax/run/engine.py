@@ -58,7 +58,8 @@ class Programs:
     argument, so every task (and hyper-parameter point) shares one compiled program; with
     "constant" the config's own task is compiled in and the argument is unused."""
 
-    def __init__(self, cfg, algo, walker, chunk: int, eval_steps: int, mesh, task_input: str = "traced"):
+    def __init__(self, cfg, algo, walker, chunk: int, eval_steps: int, mesh, task_input: str = "traced",
+                 keep_walks: int = 0):
         import jax
         import jax.numpy as jnp
         from jax import lax
@@ -85,10 +86,15 @@ class Programs:
         self.chunk = per_device(lambda st, hp, task: trial.make_chunk(with_hp(hp, task), algo, walker, chunk)(st), 3)
         self.evaluate = None
         if eval_steps:
-            # the evaluation pass and the kept-impedance check (trial.make_keep_check), one program
-            self.evaluate = per_device(
-                lambda st, hp, task: {"eval": trial.make_evaluate(with_hp(hp, task), algo, walker, eval_steps)(st),
-                                      "kept": trial.make_keep_check(with_hp(hp, task), algo, walker)(st)}, 3)
+            # the evaluation pass and (keep_walks) the kept-impedance check, one program
+            def passes(st, hp, task):
+                c = with_hp(hp, task)
+                out = {"eval": trial.make_evaluate(c, algo, walker, eval_steps)(st)}
+                if keep_walks:
+                    out["kept"] = trial.make_keep_check(c, algo, walker, keep_walks)(st)
+                return out
+
+            self.evaluate = per_device(passes, 3)
         # compaction: the chunk of frozen (converged) lanes, without the walk, and the gather
         # of the walking lanes into a smaller batch and their scatter back (idx: lane indices,
         # out-of-range ones mark the small batch's padding: gathered clipped, never scattered)
@@ -345,7 +351,7 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
 
 def train(cfg, algo, trials, *, chunk: int = 25, eval_steps: int = 0, walker=None, mesh=None,
           checkpoint_dir=None, checkpoint_every: int = 1, resume: bool = False,
-          progress_fn: Callable | None = None) -> GroupResult:
+          progress_fn: Callable | None = None, keep_walks: int = 0) -> GroupResult:
     """The Python API: train `trials` (spec.batch(seeds, inits)) of one config and algorithm
     for cfg.steps learning steps, its task compiled in; no files unless checkpoint_dir."""
     from hpcjax.scale import devices
@@ -353,7 +359,7 @@ def train(cfg, algo, trials, *, chunk: int = 25, eval_steps: int = 0, walker=Non
 
     walker = walker or model.load()
     mesh = mesh or devices.mesh(1)
-    programs = Programs(cfg, algo, walker, chunk, eval_steps, mesh, task_input="constant")
+    programs = Programs(cfg, algo, walker, chunk, eval_steps, mesh, task_input="constant", keep_walks=keep_walks)
     return run_group(programs, cfg, algo.name, trials, cfg.task, mesh, steps=cfg.steps, chunk=chunk,
                      eval_steps=eval_steps, checkpoint_dir=checkpoint_dir, checkpoint_every=checkpoint_every,
                      resume=resume, progress_fn=progress_fn)

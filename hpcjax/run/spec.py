@@ -31,7 +31,7 @@ DEFAULT_CHUNK = 25
 # list) and seed0 (the first seed), impedances (a CSV) and rows, config (base config file or
 # table, over protocol), steps, chunk, eval_steps; and --set KEY=VALUE over all of it.
 SWEEP_KEYS = ("name", "algos", "tasks", "seeds", "seed0", "steps", "chunk", "checkpoint_every", "eval_steps",
-              "protocol", "config", "impedances", "rows", "grid", "variants")
+              "keep_walks", "protocol", "config", "impedances", "rows", "grid", "variants")
 IMPEDANCE_KEYS = ("file", "rows")
 PROTOCOL_SCHEMA = {
     "trials": {
@@ -89,6 +89,9 @@ class Spec:
     task_input: str = "constant"
     paper: dict | None = None  # reproduce: benchmark, reliability, eval_seeds, ... (hpcjax.report)
     fingerprint: dict | None = None  # what a resume must match; None: to_dict()
+    # the kept-impedance check after training (trial.make_keep_check): walks at the impedance the
+    # trial keeps, with sensor noise (0: none; it runs with the evaluation pass, in its program)
+    keep_walks: int = 0
 
     @property
     def algos(self) -> list[str]:
@@ -136,7 +139,7 @@ class Spec:
             "algo": group.algo, "task": group.task, "seeds": sorted(self.seeds), "impedances": imp.name or str(imp.file),
             "rows": [int(r) for r in imp.rows], "steps": self.steps, "chunk_steps": self.chunk,
             "eval_steps": self.eval_steps, "config": config_dict(self.cfg_for(group)),
-            **human_meta(self.cfg_for(group)),
+            **human_meta(self.cfg_for(group)), **({"keep_walks": self.keep_walks} if self.keep_walks else {}),
         }))
 
     def to_dict(self) -> dict:
@@ -148,7 +151,7 @@ class Spec:
         return json.loads(json.dumps({
             "name": self.name, "algos": self.algos, "tasks": self.tasks, "seeds": self.seeds,
             "steps": self.steps, "chunk": self.chunk, "checkpoint_every": self.checkpoint_every,
-            "eval_steps": self.eval_steps,
+            "eval_steps": self.eval_steps, **({"keep_walks": self.keep_walks} if self.keep_walks else {}),
             "impedances": [{"file": str(i.file), "rows": [int(r) for r in i.rows]} for i in self.impedances],
             "grid": {k: v.tolist() for k, v in self.grid.items()},
             "config": config_dict(self.cfg), **human_meta(self.cfg),
@@ -635,6 +638,14 @@ def _count(v, what: str, minimum: int = 1, maximum: int = INT32_MAX) -> int:
     return v
 
 
+def _keep_walks(v, eval_steps: int, what: str, eval_what: str) -> int:
+    """The kept-impedance check's walks (0: none); it runs with the evaluation pass."""
+    n = _count(v, what, minimum=0, maximum=MAX_WINDOW)
+    if n and not eval_steps:
+        raise ValueError(f"{what} {n}: the kept-impedance check runs with the evaluation pass; {eval_what} is 0")
+    return n
+
+
 def _divisors(n: int) -> list[int]:
     """The divisors of n, ascending, by trial division up to sqrt(n) (n <= INT32_MAX: 46341 tries)."""
     small = [d for d in range(1, math.isqrt(n) + 1) if n % d == 0]
@@ -797,7 +808,7 @@ def _impedance_sets(v, base_dir: Path) -> list[ImpedanceSet]:
 
 def for_train(*, algo: str, task: str, impedances, rows=None, seeds: int = 4, seed0: int = 0, steps: int = 300,
               chunk: int | None = None, checkpoint_every: int = 1, eval_steps: int = DEFAULT_EVAL_STEPS,
-              protocol: str = "authors", config=None, overrides=None) -> Spec:
+              protocol: str = "authors", config=None, overrides=None, keep_walks: int = 0) -> Spec:
     """`hpcjax train`: one algorithm on one task, seeds x the rows of one impedance file.
     chunk None: the largest divisor of steps up to DEFAULT_CHUNK; a chunk given must divide steps."""
     from hpcjax import io
@@ -814,6 +825,7 @@ def for_train(*, algo: str, task: str, impedances, rows=None, seeds: int = 4, se
     chunk = default_chunk(steps) if chunk is None else _chunk(chunk, steps, "--chunk", "--steps")
     checkpoint_every = _count(checkpoint_every, "--checkpoint-every")
     eval_steps = _count(eval_steps, "--eval-steps", minimum=0)
+    keep_walks = _keep_walks(keep_walks, eval_steps, "--keep-walks", "--eval-steps")
     table = io.read_impedance_csv(Path(impedances))
     try:
         picked = _rows(rows, len(table))
@@ -827,7 +839,7 @@ def for_train(*, algo: str, task: str, impedances, rows=None, seeds: int = 4, se
     cfg = protocol_config(protocol, config, Path("."), "--config", overrides).replace(steps=steps)
     return Spec(name=f"{algo}-{task}", layout="run", groups=[Group(f"{algo}-{task}", algo, task)],
                 seeds=list(range(seed0, seed0 + seeds)), impedances=[imp], steps=steps,
-                chunk=chunk, checkpoint_every=checkpoint_every, eval_steps=eval_steps, cfg=cfg)
+                chunk=chunk, checkpoint_every=checkpoint_every, eval_steps=eval_steps, cfg=cfg, keep_walks=keep_walks)
 
 
 def for_sweep(data, base_dir: Path = Path("."), name: str = "sweep", overrides=None) -> Spec:
@@ -856,6 +868,7 @@ def for_sweep(data, base_dir: Path = Path("."), name: str = "sweep", overrides=N
         raise ValueError(f"sweep: 'chunk' ({chunk}) must divide 'steps' ({steps})")
     every = _count(data.get("checkpoint_every", 1), "sweep: 'checkpoint_every'")
     eval_steps = _count(data.get("eval_steps", DEFAULT_EVAL_STEPS), "sweep: 'eval_steps'", minimum=0)
+    keep_walks = _keep_walks(data.get("keep_walks", 0), eval_steps, "sweep: 'keep_walks'", "'eval_steps'")
     imps = data.get("impedances")
     if isinstance(imps, str):  # impedances = "file.csv" with rows = "A:B": train's and reproduce's words
         imps = {"file": imps, **({"rows": data["rows"]} if "rows" in data else {})}
@@ -901,7 +914,7 @@ def for_sweep(data, base_dir: Path = Path("."), name: str = "sweep", overrides=N
         groups = [Group(f"{a}-{t}", a, t) for a in algos for t in tasks]
     return Spec(name=nm, layout="sweep", groups=groups, seeds=seeds, impedances=impedances, steps=steps, chunk=chunk,
                 checkpoint_every=every, eval_steps=eval_steps, cfg=cfg, grid=grid, variants=variants,
-                task_input="traced")
+                task_input="traced", keep_walks=keep_walks)
 
 
 def _variants(v, cfg) -> dict:
