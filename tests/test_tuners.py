@@ -161,9 +161,10 @@ def _records(out):
         return {k: z[k] for k in z.files}
 
 
-# cmaes in the quick tier; random and coord (the same path, another learner state) in the slow one
-@pytest.mark.parametrize("name", ["cmaes", pytest.param("random", marks=pytest.mark.slow),
-                                  pytest.param("coord", marks=pytest.mark.slow)])
+# the slow tier (python3 -m pytest -m slow): three processes each; the kill-and-resume path
+# itself is in the quick tier for cmarl (tests/test_train_e2e.py)
+@pytest.mark.slow
+@pytest.mark.parametrize("name", TUNERS)
 def test_train_a_tuner_killed_and_resumed_is_bit_identical(name, tmp_path):
     """15 walks (CMA-ES: across a generation's end) in chunks of 3, killed after the first
     checkpoint and resumed: the records (training, evaluation pass, kept check) of an
