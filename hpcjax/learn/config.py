@@ -73,7 +73,7 @@ class LearnConfig:
 
     # ---- black-box tuners (hpcjax.learn.tuner; cmaes, random_search, coordinate) ----
     # a tuner's coordinates: one unit per parameter = one action bound, from the initial impedance
-    cmaes_sigma: float = 1.0  # CMA-ES's initial step size, action bounds (the +-10 % starts lie 0.5-5.2 away)
+    cmaes_sigma: float = 1.0  # CMA-ES's initial step size, action bounds (the +-10 % starts lie a few away)
     # lambda, candidates per generation (walks per generation): 4 + floor(3 ln 12), Hansen's default
     cmaes_population: int = struct.field(pytree_node=False, default=11)
     random_radius: float = 1.0  # random search: candidates uniform within this many bounds of the best walk
