@@ -275,13 +275,14 @@ def parse_impedance(spec: str, row: int | None = None) -> np.ndarray:
     return fsic.validate_impedance(vals, name="--impedance")
 
 
-def save_figure(fig, path, dpi: int = 120) -> None:
-    """Render a matplotlib figure to PNG, close it, and write it atomically."""
+def save_figure(fig, path, dpi: int = 120, rect=None) -> None:
+    """Render a matplotlib figure to PNG, close it, and write it atomically (rect: the
+    tight_layout box, e.g. to leave room for a suptitle)."""
     import io as _io
 
     import matplotlib.pyplot as plt
 
-    fig.tight_layout()
+    fig.tight_layout() if rect is None else fig.tight_layout(rect=rect)
     buf = _io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)

@@ -40,9 +40,7 @@ def _load(path: Path) -> dict:
     return store.load_records(path)
 
 
-def _prop(success) -> dict:
-    d = metrics.describe_proportion(success)
-    return {"k": int(np.nansum(success)), "n": d["n"], "rate": d["mean"], "ci95": d["ci95"]}
+_prop = metrics.proportion_counts
 
 
 def _desc(values) -> dict:

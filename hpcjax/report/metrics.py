@@ -146,6 +146,12 @@ def invalid_counts(reason) -> dict:
     return {name: int(np.sum(np.asarray(reason) == code)) for code, name in enumerate(INVALID_REASONS) if code > 0}
 
 
+def proportion_counts(successes) -> dict:
+    """describe_proportion as the study reports keep it: k, n, rate and the Clopper-Pearson CI."""
+    d = describe_proportion(successes)
+    return {"k": int(np.nansum(successes)), "n": d["n"], "rate": d["mean"], "ci95": d["ci95"]}
+
+
 BOOTSTRAP_RESAMPLES = 10_000
 
 

@@ -28,6 +28,18 @@ def fill_file(readme: Path, key: str, content: str) -> None:
     io.atomic_write_text(readme, fill(Path(readme).read_text(), key, content))
 
 
+def write_study(out: Path, stem: str, data: dict, blocks: dict, readme: str | Path | None) -> None:
+    """A study report's files: out/<stem>_study.json and out/<stem>_<block>.md, each block also
+    refreshed in the README (when given and present) under the key of its file."""
+    from hpcjax import io
+
+    io.atomic_write_json(out / f"{stem}_study.json", data)
+    for name, md in blocks.items():
+        io.atomic_write_text(out / f"{stem}_{name}.md", md)
+        if readme and Path(readme).is_file():
+            fill_file(Path(readme), f"{out.as_posix()}/{stem}_{name}.md", md)
+
+
 def read_block(text: str, key: str) -> str:
     head = f"<!-- generated: {key} -->\n"
     i = text.index(head) + len(head)

@@ -369,7 +369,6 @@ def render(data: dict) -> dict:
 
 def main(argv=None) -> int:
     import hpcjax
-    from hpcjax import io
 
     hpcjax.configure()
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -379,12 +378,7 @@ def main(argv=None) -> int:
     p.add_argument("--figures", default="docs", help="folder of the Figure 5 PNGs")
     a = p.parse_args(argv)
     data = json.loads(json.dumps(collect(Path(a.runs))))
-    out = Path(a.out)
-    io.atomic_write_json(out / "task_study.json", data)
-    for name, md in render(data).items():
-        io.atomic_write_text(out / f"task_{name}.md", md)
-        if a.readme and Path(a.readme).is_file():
-            readme.fill_file(Path(a.readme), f"{out.as_posix()}/task_{name}.md", md)
+    readme.write_study(Path(a.out), "task", data, render(data), a.readme)
     for path in figure5(Path(a.runs), Path(a.figures)):
         print(f"wrote {path}")
     for md in render(data).values():

@@ -33,9 +33,7 @@ SET_NAMES = {"pm10": "±10 %", "pm20": "±20 %"}
 BLOCKS = ("table", "speed", "recommendation")
 
 
-def _prop(success) -> dict:
-    d = metrics.describe_proportion(success)
-    return {"k": int(np.nansum(success)), "n": d["n"], "rate": d["mean"], "ci95": d["ci95"]}
+_prop = metrics.proportion_counts
 
 
 def _censored_median(walks, budget: int):
@@ -315,16 +313,9 @@ def figure(data: dict, path: Path) -> Path:
     fig.suptitle("Learners (solid) and black-box tuners (dashed), walk for walk. Converged: every phase in the band "
                  "in ≥ 7 of the last 10 walks while tuning.\nKept impedance: the final impedance walked 10× with "
                  "sensor noise, every phase in the band in ≥ 7 of them", fontsize=10)
-    fig.tight_layout(rect=(0, 0, 1, 0.94))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    from hpcjax import io
+    from hpcjax.io import save_figure
 
-    import io as _io
-
-    buf = _io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    io.atomic_write_bytes(path, buf.getvalue())
+    save_figure(fig, path, dpi=110, rect=(0, 0, 1, 0.94))
     return path
 
 
@@ -332,7 +323,6 @@ def main(argv=None) -> int:
     import sys
 
     import hpcjax
-    from hpcjax import io
 
     hpcjax.configure()
     p = argparse.ArgumentParser(prog="python -m hpcjax.report.tuner_study", description=__doc__.split("\n\n")[0])
@@ -347,12 +337,7 @@ def main(argv=None) -> int:
     except (ValueError, OSError) as e:
         print(f"tuner_study: error: {e}", file=sys.stderr)
         return 2
-    out = Path(a.out)
-    io.atomic_write_json(out / "tuner_study.json", data)
-    for name, md in render(data).items():
-        io.atomic_write_text(out / f"tuner_{name}.md", md)
-        if a.readme and Path(a.readme).is_file():
-            readme.fill_file(Path(a.readme), f"{out.as_posix()}/tuner_{name}.md", md)
+    readme.write_study(Path(a.out), "tuner", data, render(data), a.readme)
     print(f"wrote {figure(data, Path(a.figure))}")
     print(render_recommendation(data))
     return 0
