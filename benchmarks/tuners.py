@@ -10,7 +10,7 @@ engine (hpcjax.run.engine.train: one shard_map'd vmap over all local devices, ch
 Per method: compile_s (the chunk's compile, cold unless the persistent cache holds it),
 run_s (the chunks' execution), walks_per_s = walks / run_s and, counting compile,
 walks_per_s_with_compile = walks / (compile_s + run_s). The 1-minute load average is recorded
-before and after. The README's tuner speed table is generated from this file's JSON.
+before and after. The tuner speed table of docs/tuners.md is generated from this file's JSON.
 """
 from __future__ import annotations
 

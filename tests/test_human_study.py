@@ -1,6 +1,7 @@
-"""The README's results of issue 20 are generated: docs/results/human_*.md are render() of
+"""The results of issue 20 are generated: docs/results/human_*.md are render() of
 docs/results/human_study.json (which `python -m hpcjax.report.human_study` writes from the run
-folders), and the README holds each of them verbatim; the statistics on hand cases."""
+folders) and of models/human_authors.json; tests/test_docs.py holds the pages' copies equal to
+those files. The statistics on hand cases."""
 import json
 from pathlib import Path
 
@@ -19,16 +20,31 @@ def data():
 
 
 def test_markdown_files_are_the_json_rendered(data):
-    for name, md in human_study.render(data).items():
+    blocks = human_study.blocks(data)
+    assert set(blocks) == set(human_study.render(data)) | {"pretrain"}
+    for name, md in blocks.items():
         assert (RESULTS / f"human_{name}.md").read_text() == md, name
-
-
-def test_readme_holds_every_generated_block(data):
-    readme = (ROOT / "README.md").read_text()
-    for name, md in human_study.render(data).items():
-        assert human_study.readme_block(name, md) in readme, f"README's copy of docs/results/human_{name}.md is stale"
     pre = json.loads((ROOT / "models" / "human_authors.json").read_text())
-    assert human_study.readme_block("pretrain", human_study.render_pretrain(pre)) in readme
+    assert blocks["pretrain"] == human_study.render_pretrain(pre)
+
+
+def test_main_writes_the_study_and_fills_its_blocks_wherever_they_live(tmp_path, monkeypatch, data):
+    """The writer follows a block into a docs page, and refuses a checkout that holds none."""
+    from hpcjax.report import readme
+
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "README.md").write_text("# r\n")
+    blocks = human_study.blocks(data)
+    page = "".join(readme.block(f"{tmp_path.as_posix()}/out/human_{n}.md", "stale\n") + "\n" for n in blocks)
+    (tmp_path / "docs" / "study.md").write_text(page)
+    monkeypatch.setattr(human_study, "collect", lambda runs: data)
+    assert human_study.main(["--out", str(tmp_path / "out"), "--docs", str(tmp_path)]) == 0
+    text = (tmp_path / "docs" / "study.md").read_text()
+    for n, md in blocks.items():
+        assert readme.read_block(text, f"{tmp_path.as_posix()}/out/human_{n}.md") == md, n
+        assert (tmp_path / "out" / f"human_{n}.md").read_text() == md
+    (tmp_path / "docs" / "study.md").write_text("no blocks\n")
+    assert human_study.main(["--out", str(tmp_path / "out"), "--docs", str(tmp_path)]) == 2
 
 
 def test_the_study_covers_the_three_humans_and_every_arm(data):

@@ -174,9 +174,3 @@ def test_rule8_success_in_the_evaluation_pass():
         "step_si": np.zeros((3, 12)), "reset": np.zeros((3, 12, 4), bool)}.items()}
     np.testing.assert_array_equal(metrics.per_trial(rec, "eval")["success"], [1.0, 0.0, 0.0])
 
-
-def test_readme_carries_the_protocol_table():
-    from pathlib import Path
-
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    assert protocol.table_markdown() in readme

@@ -239,8 +239,8 @@ def test_identify_ramp_command_writes_what_the_task_reads(tmp_path, monkeypatch,
         tasks.ramp_identified.cache_clear()
 
 
-def test_margin_table_small_sample_and_readme():
-    from hpcjax.report import readme, task_margins
+def test_margin_table_small_sample_and_shipped():
+    from hpcjax.report import task_margins
 
     data = task_margins.measure(n_random=6, rows=3, names=("level", "ramp"))
     for name in ("level", "ramp"):
@@ -250,8 +250,7 @@ def test_margin_table_small_sample_and_readme():
     assert data["tasks"]["level"]["pm10"]["valid"] == 1.0
     shipped = json.loads((ROOT / "docs" / "results" / "task_margins.json").read_text())
     md = (ROOT / "docs" / "results" / "task_margins.md").read_text()
-    assert task_margins.render(shipped) == md
-    assert readme.read_block((ROOT / "README.md").read_text(), "docs/results/task_margins.md") == md
+    assert task_margins.render(shipped) == md  # its copy in the docs: tests/test_docs.py
 
 
 def test_ramp_learnable_starts_inside_the_failure_bounds(capsys):
@@ -274,15 +273,13 @@ def test_ramp_learnable_starts_inside_the_failure_bounds(capsys):
     assert max(person["walk"]["knee_max_deg"].values()) <= 0.0
 
 
-def test_readme_holds_the_task_study_as_generated():
-    """The README's task blocks are render() of docs/results/task_study.json (regenerate with
-    `python -m hpcjax.report.task_study`)."""
-    from hpcjax.report import readme, task_study
+def test_shipped_task_blocks_are_the_json_rendered():
+    """docs/results/task_*.md are render() of docs/results/task_study.json (regenerate with
+    `python -m hpcjax.report.task_study`; their copies in the docs: tests/test_docs.py)."""
+    from hpcjax.report import task_study
 
     data = json.loads((ROOT / "docs" / "results" / "task_study.json").read_text())
-    text = (ROOT / "README.md").read_text()
     for name, md in task_study.render(data).items():
         assert (ROOT / "docs" / "results" / f"task_{name}.md").read_text() == md, name
-        assert readme.read_block(text, f"docs/results/task_{name}.md") == md, name
     for m in data["reliability"]:
         assert (ROOT / "docs" / f"figure5_tasks_human_{m}.png").is_file()

@@ -1,22 +1,20 @@
-"""Issue 23's comparison report: its shipped JSON renders to the shipped tables, the README holds
-them as generated, and its statistics on records built to a known answer."""
+"""Issue 23's comparison report: its shipped JSON renders to the shipped tables (their copies in
+the docs: tests/test_docs.py), and its statistics on records built to a known answer."""
 import json
 from pathlib import Path
 
 import numpy as np
 
-from hpcjax.report import readme, tuner_study
+from hpcjax.report import tuner_study
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results"
 
 
-def test_shipped_tables_are_generated_from_the_shipped_json_and_in_the_readme():
+def test_shipped_tables_are_generated_from_the_shipped_json():
     data = json.loads((RESULTS / "tuner_study.json").read_text())
-    text = (ROOT / "README.md").read_text()
     for name, md in tuner_study.render(data).items():
         assert (RESULTS / f"tuner_{name}.md").read_text() == md, name
-        assert readme.read_block(text, f"docs/results/tuner_{name}.md") == md, name
     assert set(data["studies"]) == {"pm10/level", "pm10/ramp", "pm10/ramp_learnable", "pm10/fast", "pm20/level"}
     for s in data["studies"].values():
         for b in ("50", "300"):

@@ -2,13 +2,13 @@
 the rule ablation under each physical human (hpcjax.env.human: none, authors, adaptive), with
 paired tests and paired mean differences, and what the robot's estimated human control v does.
 
-    python -m hpcjax.report.human_study [--runs runs] [--out docs/results]
+    python -m hpcjax.report.human_study [--runs runs] [--out docs/results] [--docs .]
 
 reads runs/reproduce_human_<model>/ (`hpcjax reproduce --set human=<model> --out ...`) and
 runs/ablation_human_<model>/ (`hpcjax sweep --config experiments/ablation_human.toml --set
 human=<model> --out ...`), writes every number to docs/results/human_study.json, and renders the
-markdown tables the README includes from that JSON alone (`render`), so a test regenerates them
-and holds the README's copies equal.
+markdown tables docs/human_study.md includes from that JSON alone (`render`), so a test regenerates
+them and holds the pages' copies equal.
 
 Pairs: trials share (seed, initial impedance row) across algorithms, variants and human models.
 Δ is a paired mean difference (first − second; for success, of the 0/1 outcomes) with a
@@ -24,8 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hpcjax import io
-from hpcjax.report import metrics, paper
+from hpcjax.report import metrics, paper, readme
 
 MODELS = ("none", "authors", "adaptive")
 BENCH = ("cmarl", "single", "coma", "maddpg")
@@ -395,31 +394,13 @@ def render(data: dict) -> dict:
             "v": render_v(data), "human": render_human(data), "findings": render_findings(data)}
 
 
-def fill_readme(text: str, blocks: dict) -> str:
-    """The README with each generated block's content replaced by blocks[name]."""
-    for name, md in blocks.items():
-        head = f"<!-- generated: docs/results/human_{name}.md -->\n"
-        i = text.find(head)
-        if i < 0:
-            raise ValueError(f"README has no block {head.strip()}")
-        j = text.index("<!-- end generated -->", i)
-        text = text[:i] + readme_block(name, md) + text[j + len("<!-- end generated -->"):]
-    return text
+PRETRAIN = Path(__file__).resolve().parents[2] / "models" / "human_authors.json"
 
 
-def readme_block(name: str, text: str) -> str:
-    """How the README includes a generated block (tests/test_human_study.py finds it there)."""
-    return f"<!-- generated: docs/results/human_{name}.md -->\n{text}<!-- end generated -->"
-
-
-def write(data: dict, out: Path) -> list[Path]:
-    out.mkdir(parents=True, exist_ok=True)
-    io.atomic_write_json(out / "human_study.json", data)
-    paths = [out / "human_study.json"]
-    for name, md in render(json.loads(json.dumps(data))).items():
-        io.atomic_write_text(out / f"human_{name}.md", md)
-        paths.append(out / f"human_{name}.md")
-    return paths
+def blocks(data: dict) -> dict:
+    """Every markdown block of the study: render() of the JSON and the pre-trained human's
+    assessment (models/human_authors.json, which `hpcjax pretrain-human` writes)."""
+    return {**render(json.loads(json.dumps(data))), "pretrain": render_pretrain(json.loads(PRETRAIN.read_text()))}
 
 
 def main(argv=None) -> int:
@@ -429,21 +410,17 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m hpcjax.report.human_study", description=__doc__.split("\n\n")[0])
     p.add_argument("--runs", default="runs", help="folder holding reproduce_human_<model>/ and ablation_human_<model>/")
     p.add_argument("--out", default="docs/results", help="where the JSON and the markdown tables go")
-    p.add_argument("--readme", default="README.md", help="README whose generated blocks are refreshed ('' : none)")
+    p.add_argument("--docs", default=".", help=readme.DOCS_HELP)
     args = p.parse_args(argv)
     try:
         data = collect(Path(args.runs))
-        paths = write(data, Path(args.out))
-        if args.readme:
-            pre = json.loads((Path(__file__).resolve().parents[2] / "models" / "human_authors.json").read_text())
-            blocks = {**render(json.loads(json.dumps(data))), "pretrain": render_pretrain(pre)}
-            readme = Path(args.readme)
-            io.atomic_write_text(readme, fill_readme(readme.read_text(), blocks))
-            paths.append(readme)
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        readme.write_study(out, "human", data, blocks(data), args.docs)
     except ValueError as e:
         print(f"human_study: error: {e}", file=sys.stderr)
         return 2
-    print("\n".join(str(x) for x in paths))
+    print(f"wrote {out}/human_study.json and " + ", ".join(f"human_{n}.md" for n in blocks(data)))
     return 0
 
 

@@ -3,9 +3,10 @@ and 500 random +-20 % impedances (each entry x U(0.8, 1.2) about the target, a f
 fractions of walks that are valid, degenerate, incomplete or fallen, and the walker's progression
 and foot slip, one vmapped batch per task with the intact knee at the task's own impedance.
 
-    python -m hpcjax.report.task_margins [--out docs/results] [--readme README.md] [--random 500]
+    python -m hpcjax.report.task_margins [--out docs/results] [--docs .] [--random 500]
 
-writes docs/results/task_margins.json and task_margins.md and refreshes the README's block.
+writes docs/results/task_margins.json and task_margins.md and refreshes their block in README.md
+or docs/*.md, wherever it lives (hpcjax.report.readme.fill_docs).
 """
 from __future__ import annotations
 
@@ -102,15 +103,15 @@ def main(argv=None) -> int:
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="docs/results")
-    p.add_argument("--readme", default="README.md")
+    p.add_argument("--docs", default=".", help=readme.DOCS_HELP)
     p.add_argument("--random", type=int, default=500)
     a = p.parse_args(argv)
     data = measure(a.random)
     out = Path(a.out)
     io.atomic_write_json(out / "task_margins.json", data)
     io.atomic_write_text(out / "task_margins.md", render(data))
-    if a.readme and Path(a.readme).is_file():
-        readme.fill_file(Path(a.readme), f"{out.as_posix()}/task_margins.md", render(data))
+    if a.docs:
+        readme.fill_docs(Path(a.docs), f"{out.as_posix()}/task_margins.md", render(data))
     print(render(data))
     return 0
 

@@ -10,7 +10,7 @@ the run folders:
   `hpcjax reproduce --config experiments/reliability.toml --set human=<m>`) beside level ground
   and the old task definitions (runs/reproduce_human_<m>), paired on (seed, impedance row).
 
-    python -m hpcjax.report.task_study [--runs runs] [--out docs/results] [--readme README.md]
+    python -m hpcjax.report.task_study [--runs runs] [--out docs/results] [--docs .]
 """
 from __future__ import annotations
 
@@ -374,11 +374,11 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--runs", default="runs")
     p.add_argument("--out", default="docs/results")
-    p.add_argument("--readme", default="README.md")
+    p.add_argument("--docs", default=".", help=readme.DOCS_HELP)
     p.add_argument("--figures", default="docs", help="folder of the Figure 5 PNGs")
     a = p.parse_args(argv)
     data = json.loads(json.dumps(collect(Path(a.runs))))
-    readme.write_study(Path(a.out), "task", data, render(data), a.readme)
+    readme.write_study(Path(a.out), "task", data, render(data), a.docs)
     for path in figure5(Path(a.runs), Path(a.figures)):
         print(f"wrote {path}")
     for md in render(data).values():

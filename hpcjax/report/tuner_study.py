@@ -1,7 +1,7 @@
 """Issue 23's comparison, walk for walk: the four learners (cmarl, single, coma, maddpg) and the
 three black-box tuners (cmaes, random, coord) on the same trials, budgets of 300 and 50 walks,
 read from the sweeps of experiments/tuners_*.toml, and their speed from benchmarks/tuners.py. Writes docs/results/tuner_study.json, the
-README's blocks (docs/results/tuner_{table,speed,recommendation}.md) and docs/figure_tuners.png.
+docs' blocks (docs/results/tuner_{table,speed,recommendation}.md) and docs/figure_tuners.png.
 
 Two ways of judging a trial, named apart: the evaluation pass (the learned policy restarted
 from the initial impedance, protocol rule 8; for a tuner its recommendation walked from there)
@@ -9,7 +9,7 @@ and the kept-impedance check (what a clinic keeps: the final impedance walked 10
 sensor noise, every phase in the band in >= 7). Training convergence (every phase in the band
 in >= 7 of the last 10 walks while tuning) gives the walks to convergence.
 
-    python -m hpcjax.report.tuner_study [--runs runs] [--out docs/results] [--readme README.md]
+    python -m hpcjax.report.tuner_study [--runs runs] [--out docs/results] [--docs .]
 """
 from __future__ import annotations
 
@@ -328,7 +328,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m hpcjax.report.tuner_study", description=__doc__.split("\n\n")[0])
     p.add_argument("--runs", default="runs", help="folder holding the tuners_* sweeps")
     p.add_argument("--out", default="docs/results")
-    p.add_argument("--readme", default="README.md", help="README whose generated blocks are refreshed ('': none)")
+    p.add_argument("--docs", default=".", help=readme.DOCS_HELP)
     p.add_argument("--figure", default="docs/figure_tuners.png")
     p.add_argument("--speed", default=SPEED_FILE, help="benchmarks/tuners.py --json's output")
     a = p.parse_args(argv)
@@ -337,7 +337,7 @@ def main(argv=None) -> int:
     except (ValueError, OSError) as e:
         print(f"tuner_study: error: {e}", file=sys.stderr)
         return 2
-    readme.write_study(Path(a.out), "tuner", data, render(data), a.readme)
+    readme.write_study(Path(a.out), "tuner", data, render(data), a.docs)
     print(f"wrote {figure(data, Path(a.figure))}")
     print(render_recommendation(data))
     return 0

@@ -1,0 +1,93 @@
+"""The README's one results table: a handful of headline rows read from the shipped study JSONs
+(docs/results/human_study.json, task_study.json, tuner_study.json), each row linking to the
+docs page that holds the whole study, so the README's numbers are generated like every other.
+
+    python -m hpcjax.report.summary [--results docs/results] [--docs .]
+
+writes docs/results/summary.md and refreshes its block in README.md. The links are relative to
+the README, where the table is read.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from hpcjax.report import human_study, paper, readme
+
+STUDIES = ("human", "task", "tuner")
+PAGES = {"human": "docs/human_study.md", "task": "docs/tasks.md", "tuner": "docs/tuners.md"}
+
+
+def load(results: Path) -> dict:
+    """{study: its JSON} for the studies of STUDIES; ValueError naming a missing file."""
+    out = {}
+    for s in STUDIES:
+        path = Path(results) / f"{s}_study.json"
+        if not path.is_file():
+            raise ValueError(f"no {path}: run python -m hpcjax.report.{s}_study first")
+        out[s] = json.loads(path.read_text())
+    return out
+
+
+def _paper_rate(algo: str) -> str:
+    pv = paper.PAPER_TABLE1[algo].get("success_rate")
+    return "—" if pv is None else f"{pv[0]:.2f}"
+
+
+def _link(study: str) -> str:
+    return f"[{Path(PAGES[study]).stem.replace('_', ' ')}]({PAGES[study]})"
+
+
+def rows(data: dict) -> list[tuple[str, str, str, str]]:
+    """(result, measured, paper, page link) per headline row."""
+    human, task, tuner = data["human"], data["task"], data["tuner"]
+    out = []
+    for a in human_study.BENCH:  # Table 1: the four arms without a physical human
+        out.append((f"Table 1, level: success (evaluation pass), {paper.algo_label(a)}, human = none",
+                    human_study._rate(human["table1"]["none"][a]["success_eval"]), _paper_rate(a), _link("human")))
+    gap = paper.PAPER_TABLE1["cmarl"]["success_rate"][0] - paper.PAPER_TABLE1["single"]["success_rate"][0]
+    for m in human["models"]:  # the paper's question: does knowing the human help?
+        out.append((f"w/human − wout/human success, human = {m} (paired)",
+                    human_study._delta(human["table1"][m]["single"]["vs_cmarl"]["success_eval"]), f"+{gap:.2f}",
+                    _link("human")))
+    for t in ("fast", "ramp", "ramp_learnable"):  # the reliability tasks of issue 21
+        r = task["reliability"]["none"][t]
+        out.append((f"Reliability, {t}: success (evaluation pass), cmarl, human = none",
+                    human_study._rate(r["success_eval"]), "—", _link("task")))
+    for b, rec in tuner["recommendation"].items():  # the tuner comparison's answer per budget
+        p = rec["pooled"][rec["best"]]
+        out.append((f"Tuners, {b} walks: recommended method, kept-impedance success over {len(rec['studies'])} studies",
+                    f"{paper.algo_label(rec['best'])}: {human_study._rate(p)}", "—", _link("tuner")))
+    return out
+
+
+def render(data: dict) -> str:
+    lines = human_study._head("result", "measured [95 % CI] (k/n)", "paper", "details")
+    lines += [f"| {r} | {m} | {p} | {link} |" for r, m, p, link in rows(data)]
+    return "\n".join(lines) + "\n\nEvery row is read from `docs/results/*_study.json` by `python -m hpcjax.report.summary`.\n"
+
+
+def main(argv=None) -> int:
+    from hpcjax import io
+
+    p = argparse.ArgumentParser(prog="python -m hpcjax.report.summary", description=__doc__.split("\n\n")[0])
+    p.add_argument("--results", default="docs/results", help="folder of the study JSONs; summary.md is written there")
+    p.add_argument("--docs", default=".", help=readme.DOCS_HELP)
+    a = p.parse_args(argv)
+    try:
+        md = render(load(Path(a.results)))
+        out = Path(a.results) / "summary.md"
+        io.atomic_write_text(out, md)
+        if a.docs:
+            readme.fill_docs(Path(a.docs), out.as_posix(), md)
+    except ValueError as e:
+        print(f"summary: error: {e}", file=sys.stderr)
+        return 2
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
