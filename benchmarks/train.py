@@ -58,7 +58,7 @@ def trial_layout(n: int):
     import numpy as np
 
     from hpcjax import io
-    from hpcjax.run.spec import batch
+    from hpcjax.run.trials import batch
 
     table = io.read_impedance_csv(IMPEDANCES)
     return batch(range(-(-n // len(table))), table).select(np.arange(n))

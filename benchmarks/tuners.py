@@ -39,7 +39,7 @@ def main(argv=None) -> int:
 
     from hpcjax import io, provenance
     from hpcjax.learn import registry
-    from hpcjax.run import engine, spec as specs
+    from hpcjax.run import checks, engine, trials as trials_mod
     from hpcjax.scale import devices
     from hpcjax.train import protocol
 
@@ -47,13 +47,13 @@ def main(argv=None) -> int:
     seeds = max(1, a.trials // rows)
     inits = np.loadtxt(ROOT.parent / "shared" / "reference" / "initial_impedances_pm10.csv", delimiter=",",
                        skiprows=1)[:rows]
-    trials = specs.batch(list(range(seeds)), inits)
+    trials = trials_mod.batch(list(range(seeds)), inits)
     cfg = protocol.config("authors").replace(steps=a.walks, human="authors", stop_on_convergence=False)
     mesh = devices.mesh()
     out = {"trials": len(trials), "walks_per_trial": a.walks, "task": "level", "devices": mesh.size,
            "load_avg_1min_start": os.getloadavg()[0], "methods": {}}
     for name in a.algos.split(","):
-        r = engine.train(cfg, registry.get(name), trials, chunk=specs.default_chunk(a.walks), mesh=mesh)
+        r = engine.train(cfg, registry.get(name), trials, chunk=checks.default_chunk(a.walks), mesh=mesh)
         t = r.timing
         walks = int(np.asarray(r.records.active).sum())
         out["methods"][name] = {"walks": walks, "compile_s": t["compile_s"], "run_s": t["run_s"],

@@ -35,8 +35,8 @@ def _simulate(args) -> int:
         os.environ.setdefault("MUJOCO_GL", "egl")
     from hpcjax import io
     from hpcjax.report import animate
-    from hpcjax.run import spec as specs
     from hpcjax.sim import tasks
+    from hpcjax.train.config import metadata
 
     # everything is checked before anything is compiled or written
     if args.row is not None and (args.impedance in ("target", "intact") or not (args.impedance.endswith(".csv")
@@ -47,7 +47,7 @@ def _simulate(args) -> int:
     v = _number(args.human_action, "--human-action")
     if abs(v) > HUMAN_ACTION_LIMIT:
         raise UsageError(f"--human-action {args.human_action}: must be within ±{HUMAN_ACTION_LIMIT} m")
-    substeps = specs.RANGES["sim.substeps"]
+    substeps = metadata()["sim.substeps"]["check"]
     if not substeps.ok(args.substeps):
         raise UsageError(f"--substeps {args.substeps}: must be {substeps.text()} (physics steps per 1 ms tick)")
     for path, what in ((args.trace_csv, "--trace-csv"), (args.plot, "--plot"), (args.animate, "--animate"),

@@ -152,12 +152,10 @@ def _studies_and_report(spec, out, cfg_path, held, args, t_begin) -> int:
 
 
 def add_commands(sub) -> None:
-    import argparse
-
-    from hpcjax.cli_train import add_config_args
+    from hpcjax.cli_train import Help, add_config_args
 
     r = sub.add_parser("reproduce", help="the paper's studies end to end: Table 1 and Figures 2-5",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                       formatter_class=Help)
     r.add_argument("--quick", action="store_true", help=f"the small protocol (experiments/{QUICK}) instead of {FULL}")
     add_config_args(r, "a protocol TOML (default: experiments/reproduce[_quick].toml); its [trials].config "
                        "names the training config")

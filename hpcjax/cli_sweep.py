@@ -64,15 +64,13 @@ def _sweep(args) -> int:
 
 
 def add_commands(sub) -> None:
-    import argparse
+    from hpcjax.cli_train import Help, add_sim_args
 
     s = sub.add_parser("sweep", help="a grid of trials (algorithms x tasks x seeds x impedances x hyper-parameters)",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                       formatter_class=Help)
     s.add_argument("--config", required=True, help="the sweep's TOML file (see experiments/sweep_example.toml)")
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one value of the sweep's base config, e.g. --set learn.gamma=0.95 (repeatable)")
-    from hpcjax.cli_train import add_sim_args
-
     add_sim_args(s)
     s.add_argument("--out", required=True)
     s.add_argument("--resume", action="store_true", help="continue a killed sweep from its checkpoints")

@@ -7,17 +7,68 @@ import os
 from pathlib import Path
 
 # shorthand flags of the learning commands: `--backend X` is `--set sim.backend=X`, and so on;
-# the values are checked where every config value is (hpcjax.run.spec.RANGES)
-SIM_FLAGS = {
-    "--backend": ("sim.backend", "{analytic,mjx}", "simulator rigid-body terms: closed form or MuJoCo MJX"),
-    "--integrator": ("sim.integrator", "{trapezoid,euler}", "physics step: linearly implicit trapezoid or Euler"),
-}
+# their help (doc, choices) is the field's and their values are checked at the field
+SIM_FLAGS = {"--backend": "sim.backend", "--integrator": "sim.integrator"}
+
+
+class Help(argparse.ArgumentDefaultsHelpFormatter):
+    """--help text. A flag with `help_from` (a callable, see `lazy`) has its help's "{}" filled in
+    when the help is printed, so that building the parser imports no JAX (a config field's doc,
+    unit and range: `field_help`); a default is shown only where there is one (not None or False,
+    not an empty list, not for a required flag) and the help does not state it already."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        make = getattr(action, "help_from", None)
+        if make is not None:
+            text = text.format(make().replace("%", "%%"))
+        shown = action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE)
+        if (not shown or action.default is None or action.default is False or action.default is argparse.SUPPRESS
+                or action.default == [] or action.required or "default" in text):
+            return text
+        return text + " (default: %(default)s)"
+
+    def _metavar_formatter(self, action, default_metavar):
+        if default_metavar is None:  # argparse's own nargs check in add_argument: resolve nothing yet
+            return lambda size: ("VALUE",) * size
+        make = getattr(action, "metavar_from", None)
+        if make is not None and action.metavar is None:
+            action.metavar = make()
+        return super()._metavar_formatter(action, default_metavar)
+
+
+def lazy(action, help_from=None, metavar_from=None):
+    """`action` with its help's "{}" (and its metavar) made by a callable when help is printed."""
+    action.help_from, action.metavar_from = help_from, metavar_from
+    return action
+
+
+def field_help(key: str, with_default: bool = False) -> str:
+    """What --help says of the config field at dotted `key`: its doc, unit and range or choice,
+    from the field's metadata (hpcjax.fields), and its default (for a flag whose unset value is
+    the field's default)."""
+    from hpcjax import fields
+    from hpcjax.train.config import defaults, metadata
+
+    meta = metadata()[key]
+    text = fields.describe(meta, with_check=not isinstance(meta["check"], fields.Choice))  # a choice: the metavar
+    return text + (f" (default: {defaults()[key]})" if with_default else "")
+
+
+def field_metavar(key: str) -> str:
+    """{a,b} for a field with a choice of values, else VALUE."""
+    from hpcjax import fields
+    from hpcjax.train.config import metadata
+
+    check = metadata()[key]["check"]
+    return "{" + ",".join(map(str, check.values)) + "}" if isinstance(check, fields.Choice) and check.values else "VALUE"
 
 
 def add_sim_args(p) -> None:
     """--backend and --integrator: overrides of the config file's sim.backend, sim.integrator."""
-    for flag, (key, metavar, text) in SIM_FLAGS.items():
-        p.add_argument(flag, default=None, metavar=metavar, help=f"{text}; short for --set {key}=VALUE (unset: the config's value)")
+    for flag, key in SIM_FLAGS.items():
+        lazy(p.add_argument(flag, default=None, help=f"{{}}; short for --set {key}=VALUE (unset: the config's value)"),
+             lambda key=key: field_help(key), lambda key=key: field_metavar(key))
 
 
 def add_config_args(p, config_help: str) -> None:
@@ -32,14 +83,14 @@ def add_config_args(p, config_help: str) -> None:
 def config_overrides(args) -> dict:
     """{dotted key: value} of --set and its shorthands (--backend X adds the item sim.backend=X;
     the same key twice is refused by spec.parse_set)."""
-    from hpcjax.run import spec as specs
+    from hpcjax.run import configs
 
     items = list(getattr(args, "set", None) or [])
-    for flag, (key, _, _) in SIM_FLAGS.items():
+    for flag, key in SIM_FLAGS.items():
         value = getattr(args, flag.lstrip("-").replace("-", "_"), None)
         if value is not None:
             items.append(f"{key}={value}")
-    return specs.parse_set(items)
+    return configs.parse_set(items)
 
 
 def _train(args) -> int:
@@ -189,33 +240,71 @@ def _report(args) -> int:
     return 0
 
 
-def add_commands(sub) -> None:
-    from hpcjax.run import spec as specs
+class _Later:
+    """Choices that are known once first asked for (argparse reads them at parse or help time)."""
 
+    def __init__(self, make):
+        self._make, self._values = make, None
+
+    def _get(self):
+        if self._values is None:
+            self._values = tuple(self._make())
+        return self._values
+
+    def __iter__(self):
+        return iter(self._get())
+
+    def __contains__(self, v):
+        return v in self._get()
+
+    def __len__(self):
+        return len(self._get())
+
+
+def _algorithms() -> str:
     from hpcjax.learn import registry
+
+    return ", ".join(sorted(registry.ALGORITHMS))
+
+
+def _tasks() -> str:
     from hpcjax.sim import tasks
+
+    return ", ".join(tasks.TASKS)
+
+
+def _protocols():
     from hpcjax.train import protocol
 
-    t = sub.add_parser("train", help="train trials of seeds x initial impedances",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    t.add_argument("--algo", default="cmarl", help=f"learner: {', '.join(sorted(registry.ALGORITHMS))}")
-    t.add_argument("--task", default="level", help=f"walking task: {', '.join(tasks.TASKS)}")
+    return protocol.PROTOCOLS
+
+
+def add_commands(sub) -> None:
+    """train, pretrain-human, identify-ramp and report; building them imports no JAX (the help
+    texts that need the config or the registries are made when help is printed)."""
+    from hpcjax.run.checks import DEFAULT_CHUNK, DEFAULT_EVAL_STEPS
+
+    t = sub.add_parser("train", help="train trials of seeds x initial impedances", formatter_class=Help)
+    lazy(t.add_argument("--algo", default="cmarl", help="learner: {}"), _algorithms)
+    lazy(t.add_argument("--task", default="level", help="walking task: {}"), _tasks)
     t.add_argument("--seeds", type=int, default=4, help="number of seeds")
     t.add_argument("--seed0", type=int, default=0, help="first seed")
     t.add_argument("--impedances", required=True, help="CSV of initial impedances (12 named columns)")
     t.add_argument("--rows", default=None, help="rows of the CSV: A:B (half-open), A or A,B,C; default all")
-    t.add_argument("--steps", type=int, default=300, help="learning steps (gait cycles) per trial")
+    lazy(t.add_argument("--steps", type=int, default=None, help="{}"), lambda: field_help("steps", with_default=True))
     t.add_argument("--out", required=True, help="the run's folder")
     t.add_argument("--resume", action="store_true", help="continue a killed run from its checkpoints")
-    t.add_argument("--protocol", default="authors", choices=list(protocol.PROTOCOLS),
-                   help="learning protocol: the rule switches (hpcjax/train/protocol.py) the config starts from")
+    lazy(t.add_argument("--protocol", default="authors", choices=_Later(_protocols),
+                        help="{}"),
+         lambda: field_help("protocol"))
     add_config_args(t, "TOML (or JSON) overrides of the training config, over the protocol")
     t.add_argument("--chunk", type=int, default=None,
                    help=f"learning steps per jitted chunk; must divide --steps (default: the largest divisor of "
-                        f"--steps up to {specs.DEFAULT_CHUNK})")
+                        f"--steps up to {DEFAULT_CHUNK})")
     t.add_argument("--checkpoint-every", type=int, default=1, help="chunks between checkpoints")
-    t.add_argument("--eval-steps", type=int, default=specs.DEFAULT_EVAL_STEPS,
-                   help="evaluation-pass steps after training (learned policy, no learning or noise); 0: none")
+    t.add_argument("--eval-steps", type=int, default=None,
+                   help=f"evaluation-pass steps after training (learned policy, no learning or noise); 0: none "
+                        f"(default: {DEFAULT_EVAL_STEPS}, or --steps if fewer)")
     t.add_argument("--keep-walks", type=int, default=0,
                    help="kept-impedance check after training: walks at the impedance the trial keeps, with sensor "
                         "noise (success: every phase in the band in >= 70 %% of them); 0: none")
@@ -223,14 +312,14 @@ def add_commands(sub) -> None:
     t.set_defaults(run=_train)
 
     h = sub.add_parser("pretrain-human", help="pre-train the physical human of --set human=authors (writes the weights)",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                       formatter_class=Help)
     h.add_argument("--out", default="models/human_authors.npz",
                    help="weights file to write (an assessment JSON is written beside it)")
     h.set_defaults(run=_pretrain_human)
 
     i = sub.add_parser("identify-ramp", help="identify the ramp's intact knee impedance and hips with CMA-ES "
                        "(writes models/ramp_intact.json, which the task 'ramp' reads)",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                       formatter_class=Help)
     i.add_argument("--out", default="models/ramp_intact.json", help="file to write")
     i.add_argument("--generations", type=int, default=150, help="CMA-ES generations")
     i.add_argument("--population", type=int, default=24, help="candidates per generation")
@@ -240,7 +329,7 @@ def add_commands(sub) -> None:
     i.set_defaults(run=_identify_ramp)
 
     r = sub.add_parser("report", help="metrics table and learning curves of finished runs",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                       formatter_class=Help)
     r.add_argument("runs", nargs="+", help="run or sweep folders")
     r.add_argument("--out", default=None, help="folder for the PNGs (default: the first run)")
     r.set_defaults(run=_report)

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from hpcjax.control import fsic
+from hpcjax.fields import flatten  # noqa: F401 (re-exported: nested tables as dotted keys)
 
 
 def not_a_regular_file(path) -> str | None:
@@ -151,16 +152,6 @@ def did_you_mean(name, valid) -> str:
 
     close = difflib.get_close_matches(str(name), [str(v) for v in valid], n=1, cutoff=0.6)
     return f" (did you mean {close[0]!r}?)" if close else ""
-
-
-def flatten(table: dict, prefix: str = "") -> dict:
-    """Nested tables as one level of dotted keys ({"a": {"b": 1}} -> {"a.b": 1}); an empty
-    table has no keys."""
-    out = {}
-    for k, v in table.items():
-        key = f"{prefix}.{k}" if prefix else str(k)
-        out.update(flatten(v, key) if isinstance(v, dict) else {key: v})
-    return out
 
 
 def differing_keys(a: dict, b: dict) -> list[str]:

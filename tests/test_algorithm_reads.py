@@ -7,6 +7,7 @@ import pytest
 from jax._src.interpreters import partial_eval as pe
 
 from hpcjax.learn import registry
+from hpcjax.run import configs
 from hpcjax.run import spec as specs
 from hpcjax.train import protocol, trial
 
@@ -16,15 +17,15 @@ from test_sweep import QUICK
 def _traced_reads(cfg, algo, walker) -> set[str]:
     """The learn.* traced fields that survive dead-code elimination of one learning step, the
     learner's init and one evaluation step: what the program really reads."""
-    keys = [k for k in specs.traced_keys(cfg) if k.startswith("learn.")]
+    keys = [k for k in configs.traced_keys(cfg) if k.startswith("learn.")]
 
     def f(vals):
-        c = specs.apply_hparams(cfg, dict(zip(keys, vals)))
+        c = configs.apply_hparams(cfg, dict(zip(keys, vals)))
         s = trial.init(c, algo, jax.random.PRNGKey(0), jnp.ones(12))
         s2, rec = trial.make_chunk(c, algo, walker, 1)(s)
         return s2, rec, trial.make_evaluate(c, algo, walker, 1)(s2)
 
-    jaxpr = jax.make_jaxpr(f)([jnp.asarray(specs.check_key(cfg, k), jnp.float64) for k in keys]).jaxpr
+    jaxpr = jax.make_jaxpr(f)([jnp.asarray(configs.check_key(cfg, k), jnp.float64) for k in keys]).jaxpr
     _, used = pe.dce_jaxpr(jaxpr, [True] * len(jaxpr.outvars))
     return {k.removeprefix("learn.") for k, u in zip(keys, used) if u}
 

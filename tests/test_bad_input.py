@@ -23,9 +23,12 @@ import pytest
 
 from hpcjax import cli, cli_train
 from hpcjax.io import flatten
+from hpcjax import fields
+from hpcjax.run import checks
 from hpcjax.run import spec as specs
 from hpcjax.run.store import config_dict
 from hpcjax.train import trial
+from hpcjax.train.config import metadata
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "experiments" / "quick_impedances.csv"
@@ -222,19 +225,27 @@ def _outside(rule):
     return None
 
 
+CHECKS = {k: m.get("check") for k, m in metadata().items()}  # each leaf's range or choice, at its field
+
+
 def test_every_config_leaf_has_a_declared_range():
-    assert set(specs.RANGES) == set(flatten(config_dict(trial.TrialConfig())))
+    """Every leaf of TrialConfig states its check (and a one-line doc) at its field."""
+    assert set(CHECKS) == set(flatten(config_dict(trial.TrialConfig())))
+    missing = [k for k, c in CHECKS.items() if not isinstance(c, (fields.Range, fields.Choice))]
+    assert not missing, missing
+    for k, m in metadata().items():
+        assert m["doc"] and "\n" not in m["doc"], k
 
 
-SETTABLE = [k for k, r in specs.RANGES.items()
-            if isinstance(r, specs.Range) and not k.startswith("task.") and k != "steps" and _outside(r) is not None]
+SETTABLE = [k for k, r in CHECKS.items()
+            if isinstance(r, fields.Range) and not k.startswith("task.") and k != "steps" and _outside(r) is not None]
 
 
 @pytest.mark.parametrize("key", SETTABLE)
 def test_each_range_is_applied_to_config_files(tmp_path, capsys, key):
     """Every key of the table, just outside its range, through `train --config`."""
     default = flatten(config_dict(trial.TrialConfig()))[key]
-    bad = _outside(specs.RANGES[key])
+    bad = _outside(CHECKS[key])
     value = np.full(np.shape(default), bad).tolist() if np.ndim(default) else bad
     table = {}
     *head, last = key.split(".")
@@ -243,7 +254,8 @@ def test_each_range_is_applied_to_config_files(tmp_path, capsys, key):
         node = node.setdefault(h, {})
     node[last] = value
     out = tmp_path / "run"
-    refused(capsys, train(out, "--config", _config(tmp_path, table)), key, "out of range", folder=out)
+    line = refused(capsys, train(out, "--config", _config(tmp_path, table)), key, "out of range", folder=out)
+    assert CHECKS[key].text() in line and metadata()[key]["doc"] in line  # the range and what the field is
 
 
 def test_non_finite_config_values_are_refused(tmp_path, capsys):
@@ -699,4 +711,4 @@ def test_the_records_memory_estimate_is_a_runs(finished):
     for split in ("train", "eval"):
         arrays = [v for k, v in rec.items() if k.startswith(f"{split}_")]
         trials, steps = rec[f"{split}_valid"].shape[:2]
-        assert sum(a.nbytes for a in arrays) == specs.RECORD_BYTES * trials * steps, split
+        assert sum(a.nbytes for a in arrays) == checks.RECORD_BYTES * trials * steps, split

@@ -10,8 +10,9 @@ import pytest
 
 import reference as ref
 from hpcjax.learn import registry
-from hpcjax.run import engine, spec
+from hpcjax.run import engine, trials
 from hpcjax.train import trial
+from hpcjax.train.config import config_from_dict
 
 # conv_window 3, conv_min 2: of these four trials (seed 0, rows 0-3) three converge within the
 # first 20 steps (at steps 2, 5 and 9 under this config), one does not
@@ -57,7 +58,7 @@ def test_the_frozen_step_is_the_walking_step_of_a_frozen_trial(walker):
 
 
 def _train(compact, **kw):
-    return engine.train(CFG.replace(compact=compact), ALGO, spec.batch([0], INITS), chunk=5, eval_steps=3, **kw)
+    return engine.train(CFG.replace(compact=compact), ALGO, trials.batch([0], INITS), chunk=5, eval_steps=3, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -109,9 +110,9 @@ def test_resume_with_compaction_is_the_uninterrupted_run(on, tmp_path):
 
 def test_compaction_is_a_validated_config_switch():
     assert trial.TrialConfig().compact is True
-    assert spec.config_from_dict({"compact": False}).compact is False
+    assert config_from_dict({"compact": False}).compact is False
     with pytest.raises(ValueError, match="compact"):
-        spec.config_from_dict({"compact": 1})
+        config_from_dict({"compact": 1})
     assert engine.compaction_off_reason(CFG.replace(compact=False)) == "compact = false"
     assert engine.compaction_off_reason(CFG.replace(stop_on_convergence=False)).startswith("stop_on_convergence")
     assert engine.compaction_off_reason(CFG) is None
@@ -133,4 +134,4 @@ def test_cost_policy_shrinks_only_when_the_saving_outweighs_the_compile():
     assert engine.walking_size(16, 0, ladder, "eager", remaining_chunks=1, **kw) == 0  # only the frozen chunk
     assert engine.walking_size(16, 12, ladder, "eager", remaining_chunks=5, **kw) == 16  # never grows
     with pytest.raises(ValueError, match="compact_policy"):
-        spec.config_from_dict({"compact_policy": "always"})
+        config_from_dict({"compact_policy": "always"})

@@ -20,7 +20,10 @@ import pytest
 from hpcjax import cli, io
 from hpcjax.io import flatten
 from hpcjax.run import lock as locks
+from hpcjax import fields
+from hpcjax.run import checks, configs
 from hpcjax.run import spec as specs
+from hpcjax.train.config import metadata
 from hpcjax.run.store import config_dict
 from hpcjax.train import trial
 from test_bad_input import QUICK, checksums, refused, train
@@ -31,7 +34,7 @@ GB = 10**9
 @pytest.fixture(autouse=True)
 def sixteen_gb(monkeypatch):
     """The records' memory bound read from a machine of 16 GB, wherever the tests run."""
-    monkeypatch.setattr(specs, "machine_memory", lambda: 16 * GB)
+    monkeypatch.setattr(checks, "machine_memory", lambda: 16 * GB)
 
 
 def toml(v) -> str:
@@ -58,7 +61,8 @@ def protocol_file(folder, **trials) -> Path:
 # ----------------------------------------------------------------------------- 1. every value bounded
 
 DEFAULTS = flatten(config_dict(trial.TrialConfig()))
-BOUNDED = [k for k, r in specs.RANGES.items() if isinstance(r, specs.Range) and math.isfinite(r.hi)
+CHECKS = {k: m["check"] for k, m in metadata().items()}  # each leaf's range or choice, at its field
+BOUNDED = [k for k, r in CHECKS.items() if isinstance(r, fields.Range) and math.isfinite(r.hi)
            and not k.startswith("task.") and k != "steps"]
 
 
@@ -76,36 +80,36 @@ def _value(key, v):
 def test_every_count_size_duration_and_tolerance_has_an_upper_bound():
     """The keys without an upper bound are weights, rates, noise levels and scales, which have
     no natural one, or string switches; every integer is at most an int32."""
-    unbounded = {k for k, r in specs.RANGES.items() if isinstance(r, specs.Range) and not math.isfinite(r.hi)}
+    unbounded = {k for k, r in CHECKS.items() if isinstance(r, fields.Range) and not math.isfinite(r.hi)}
     for k in unbounded:
-        assert not specs.RANGES[k].integer, k
+        assert not CHECKS[k].integer, k
         assert k.split(".")[-1].startswith(("lr_", "R_", "mu", "human_bound", "action_bounds", "actuator_noise",
                                             "human_noise", "value_scale", "time_scale", "state_scale",
                                             "in_band_scale", "k_max_factor", "load", "human_lr", "coma_sigma",
                                             "maddpg_lr", "coma_lr", "stf_angle", "swf_angle", "rate",
                                             "human_gain")), k
-    for k, r in specs.RANGES.items():
-        if isinstance(r, specs.Range) and r.integer:
-            assert r.hi <= specs.INT32_MAX, k
+    for k, r in CHECKS.items():
+        if isinstance(r, fields.Range) and r.integer:
+            assert r.hi <= fields.INT32_MAX, k
 
 
 @pytest.mark.parametrize("key", BOUNDED)
 def test_each_upper_bound_is_applied_to_set(tmp_path, capsys, key):
     """Every bounded key just above its bound through `train --set`: refused naming the key,
     the value and the bound; nothing written."""
-    rule = specs.RANGES[key]
+    rule = CHECKS[key]
     out = tmp_path / "run"
     line = refused(capsys, train(out, "--set", f"{key}={toml(_value(key, _above(rule)))}"), key, "out of range",
                    folder=out)
     assert rule.text() in line
 
 
-@pytest.mark.parametrize("key", [k for k in BOUNDED if not specs.RANGES[k].hi_open])
+@pytest.mark.parametrize("key", [k for k in BOUNDED if not CHECKS[k].hi_open])
 def test_each_upper_bound_itself_is_accepted(key):
-    specs.check_value(key, np.asarray(_value(key, specs.RANGES[key].hi)))
+    configs.check_value(key, np.asarray(_value(key, CHECKS[key].hi)))
 
 
-INT_KEYS = [k for k, r in specs.RANGES.items() if isinstance(r, specs.Range) and r.integer
+INT_KEYS = [k for k, r in CHECKS.items() if isinstance(r, fields.Range) and r.integer
             and not k.startswith("task.") and k != "steps"]
 
 
@@ -175,10 +179,10 @@ def test_the_chunk_hint_is_immediate(tmp_path, capsys, steps, chunk, hint):
 
 
 def test_divisors_by_trial_division():
-    assert specs._divisors(1) == [1]
-    assert specs._divisors(36) == [1, 2, 3, 4, 6, 9, 12, 18, 36]
-    assert specs._divisors(specs.INT32_MAX) == [1, specs.INT32_MAX]
-    assert all(specs.default_chunk(n) == max(d for d in specs._divisors(n) if d <= 25) for n in range(1, 300))
+    assert checks.divisors(1) == [1]
+    assert checks.divisors(36) == [1, 2, 3, 4, 6, 9, 12, 18, 36]
+    assert checks.divisors(fields.INT32_MAX) == [1, fields.INT32_MAX]
+    assert all(checks.default_chunk(n) == max(d for d in checks.divisors(n) if d <= 25) for n in range(1, 300))
 
 
 @pytest.mark.parametrize("argv, names", [
@@ -248,10 +252,10 @@ def test_the_memory_estimate_scales_with_the_machine(monkeypatch):
     kw = dict(algo="cmarl", task="level", impedances=str(QUICK), rows="0:1", seeds=1, steps=10**8)
     with pytest.raises(ValueError, match="half this machine's memory"):
         specs.for_train(**kw)
-    monkeypatch.setattr(specs, "machine_memory", lambda: 1000 * GB)
+    monkeypatch.setattr(checks, "machine_memory", lambda: 1000 * GB)
     assert specs.for_train(**kw).steps == 10**8
     monkeypatch.undo()
-    assert specs.machine_memory() > GB  # the real one: os.sysconf
+    assert checks.machine_memory() > GB  # the real one: os.sysconf
 
 
 # ----------------------------------------------------------------------------- 2. no value that is ignored

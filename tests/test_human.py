@@ -14,7 +14,7 @@ import pytest
 from hpcjax import learn
 from hpcjax.control import fsic
 from hpcjax.env import human
-from hpcjax.run import engine, spec
+from hpcjax.run import engine, spec, trials
 from hpcjax.train import human_pretrain, trial
 
 DATA = Path(__file__).parent / "data"
@@ -24,7 +24,7 @@ QUICK = str(Path(__file__).resolve().parents[1] / "experiments" / "quick_impedan
 def _train(algo, steps=12, chunk=6, **over):
     s = spec.for_train(algo=algo, task="level", impedances=QUICK, rows="0:2", seeds=2, steps=steps, chunk=chunk,
                        eval_steps=6, overrides=over)
-    res = engine.train(s.cfg_for(s.groups[0]), learn.get(algo), spec.batch([0, 1], s.impedances[0].table), chunk=chunk)
+    res = engine.train(s.cfg_for(s.groups[0]), learn.get(algo), trials.batch([0, 1], s.impedances[0].table), chunk=chunk)
     return res
 
 

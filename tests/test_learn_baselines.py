@@ -71,7 +71,7 @@ def test_bad_sizes_are_refused_by_name():
     with pytest.raises(ValueError, match=r"maddpg_batch = 0 .*maddpg_steps = 0"):
         maddpg.init(jax.random.key(0), learn.LearnConfig(maddpg_batch=0, maddpg_steps=0))
     # and the config files reach the new fields
-    from hpcjax.run.spec import config_from_dict
+    from hpcjax.train.config import config_from_dict
 
     cfg = config_from_dict({"learn": {"cost_mix": 0.25, "maddpg_batch": 8, "coma_sigma": 0.1}})
     assert cfg.learn.cost_mix == 0.25 and cfg.learn.maddpg_batch == 8 and cfg.learn.coma_sigma == 0.1
@@ -388,7 +388,7 @@ def test_short_walker_run_through_the_runner(name, walker):
     and learner state, the shared cost recorded, and the learner trained where it could."""
     from hpcjax.io import read_impedance_csv
     from hpcjax.run import engine
-    from hpcjax.run.spec import batch as make_batch
+    from hpcjax.run.trials import batch as make_batch
     from hpcjax.train import trial
 
     alg = learn.get(name)

@@ -10,8 +10,9 @@ from hpcjax.learn import registry
 from hpcjax.report import metrics
 from hpcjax.env import cost as env_cost, rollout
 from hpcjax.sim import tasks
-from hpcjax.run.spec import config_from_dict as from_dict
+from hpcjax.train.config import config_from_dict as from_dict
 from hpcjax.run.store import config_dict
+from hpcjax.train import config as config_mod
 from hpcjax.train import protocol, trial
 
 
@@ -39,6 +40,31 @@ def test_authors_is_the_default_and_names_every_switch():
     assert differ == {"protocol"} | {k for r in protocol.RULES for k in r.authors if r.authors[k] != r.engine_v1[k]}
     with pytest.raises(ValueError, match="unknown protocol 'paper'"):
         protocol.config("paper")
+
+
+def test_the_defaults_are_protocol_authors_and_each_rule_is_its_fields():
+    """The rule table reads its keys, `authors` values and sources from the fields (metadata rule
+    and source): the defaults ARE protocol authors; the fields of rule N are the keys RULES
+    gives its engine-v1 values for, and every rule has a source."""
+    assert protocol.overrides("authors") == {k: v for k, v in _flat(trial.TrialConfig()).items()
+                                             if k in protocol.overrides("authors")}
+    assert set(protocol.overrides("authors")) == set(protocol.overrides("engine-v1"))
+    meta = config_mod.metadata()
+    for r in protocol.RULES:
+        assert {k for k, m in meta.items() if m["rule"] == r.row} == set(r.engine_v1), r.row
+        assert r.source and all(meta[k]["source"] in r.source for k in r.engine_v1), r.row
+    assert {m["rule"] for m in meta.values() if m["rule"] is not None} == {r.row for r in protocol.RULES}
+    assert all(m["rule"] is not None for m in meta.values() if m["source"])  # a source only at a rule switch
+    table = protocol.table_markdown()
+    for r in protocol.RULES:
+        row = next(line for line in table.splitlines() if line.startswith(f"| {r.row} |"))
+        assert r.source in row and all(f"`{k} = " in row for k in r.engine_v1), r.row
+    assert protocol.PROTOCOLS == meta["protocol"]["check"].values
+
+
+def test_protocol_configs_pass_every_field_check():
+    for name in protocol.PROTOCOLS:
+        config_mod.check_config(protocol.config(name), name)
 
 
 def test_unknown_rule_values_are_refused_by_name():

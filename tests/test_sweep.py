@@ -20,6 +20,7 @@ import reference as ref
 from hpcjax import cli
 from hpcjax import run
 from hpcjax.run import engine, results
+from hpcjax.run import configs
 from hpcjax.run import spec as specs
 from hpcjax.scale import distributed
 
@@ -190,7 +191,7 @@ def test_hyper_parameters_vary_inside_one_vmap():
     cfg = specs.for_sweep(SPEC).cfg
     r_x = np.array([[1.0, 2.0, 3.0, 4.0], [0.5, 0.0, 7.0, 1.0]])
     x, u, v = jnp.ones((4, 4)), jnp.zeros((4, 3)), jnp.zeros(4)
-    f = jax.jit(jax.vmap(lambda hp: env_cost.stage_cost(specs.apply_hparams(cfg, hp).learn, x, u, v, 0.75, use_human=True)))
+    f = jax.jit(jax.vmap(lambda hp: env_cost.stage_cost(configs.apply_hparams(cfg, hp).learn, x, u, v, 0.75, use_human=True)))
     got = f({"learn.R_x": r_x, "learn.mu": np.array([0.0, 25.0])})
     for i in range(2):
         want = env_cost.stage_cost(cfg.learn.replace(R_x=r_x[i], mu=[0.0, 25.0][i]), x, u, v, 0.75, use_human=True)
@@ -205,10 +206,10 @@ def test_every_accepted_key_is_traceable():
     from hpcjax.sim import model, tasks
 
     cfg = specs.for_sweep(SPEC).cfg
-    keys = specs.traced_keys(cfg)
+    keys = configs.traced_keys(cfg)
     assert {"learn.lr_critic", "learn.gamma", "learn.R_x", "learn.actuator_noise", "sim.sensor_noise_deg"} <= set(keys)
     assert "learn.max_epochs" not in keys and "steps" not in keys and not any(k.startswith("task.") for k in keys)
-    hp = {k: np.stack([np.asarray(specs.check_key(cfg, k))] * 2) for k in keys}
+    hp = {k: np.stack([np.asarray(configs.check_key(cfg, k))] * 2) for k in keys}
     m = devices.mesh(1)
     w = model.load()
     task = jax.tree.map(np.float64, tasks.get("fast"))

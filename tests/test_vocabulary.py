@@ -10,6 +10,7 @@ import pytest
 from hpcjax import cli, run
 from hpcjax.run import spec as specs
 from hpcjax.run.store import config_dict
+from hpcjax.train.config import config_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "experiments" / "quick_impedances.csv"
@@ -80,7 +81,7 @@ def test_set_is_checked_like_a_config_key(capsys):
 
 def test_did_you_mean_for_unknown_keys_and_names(tmp_path):
     with pytest.raises(ValueError, match="did you mean 'lr_critic'"):
-        specs.config_from_dict({"learn": {"lr_critc": 0.1}})
+        config_from_dict({"learn": {"lr_critc": 0.1}})
     with pytest.raises(ValueError, match="did you mean 'cmarl'"):
         specs.for_train(algo="cmral", task="level", impedances=str(QUICK))
     with pytest.raises(ValueError, match="did you mean 'ramp'"):
@@ -101,6 +102,47 @@ def test_help_shows_defaults_and_choices(capsys):
         out = " ".join(capsys.readouterr().out.split())  # argparse wraps long help lines
         for s in shown:
             assert s in out, (command, s)
+
+
+def test_train_help_reads_the_config_fields_and_shows_each_default_once(capsys):
+    """A flag that sets a config field has its field's doc (and unit and range) as help; a
+    default is printed only where there is one and the help does not already state it."""
+    from hpcjax.train.config import metadata
+
+    assert cli.main(["train", "--help"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    for key in ("steps", "protocol", "sim.backend", "sim.integrator"):
+        assert metadata()[key]["doc"] in out, key
+    assert metadata()["steps"]["check"].text() in out
+    assert "(default: None)" not in out and "(default: [])" not in out
+    assert "(default: False)" not in out
+    entries = out.split(" --")  # one flag's help each
+    assert not [e for e in entries if e.count("(default:") > 1]
+    assert "(default: the largest divisor of --steps up to 25)" in out and "(default: 300)" in out
+
+
+def test_building_the_command_line_imports_no_jax():
+    """The parser is built without JAX (the help texts that need the config are made when help
+    is printed), and the field metadata module is plain Python and NumPy."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import hpcjax.fields; from hpcjax import cli; cli.build_parser(); "
+            "assert 'jax' not in sys.modules and 'flax' not in sys.modules, 'imported'")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+
+
+def test_the_evaluation_pass_is_no_longer_than_training_by_default(tmp_path):
+    """eval_steps unset: 50, or the learning steps if fewer, in train and in a sweep alike; given,
+    it is kept (the protocol file states it always)."""
+    kw = dict(algo="cmarl", task="level", impedances=str(QUICK), rows="0:1", seeds=1)
+    assert specs.for_train(**kw, steps=20).eval_steps == 20
+    assert specs.for_train(**kw, steps=300).eval_steps == 50
+    assert specs.for_train(**kw, steps=20, eval_steps=40).eval_steps == 40
+    sweep = {"algos": ["cmarl"], "tasks": ["level"], "seeds": 1, "impedances": str(QUICK), "rows": "0:1"}
+    assert specs.for_sweep({**sweep, "steps": 4}).eval_steps == 4
+    assert specs.for_sweep({**sweep, "steps": 100}).eval_steps == 50
+    assert specs.for_sweep({**sweep, "steps": 4, "eval_steps": 0}).eval_steps == 0
 
 
 def test_a_sweep_seed_list_and_seed0_do_not_mix():

@@ -13,6 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from hpcjax.fields import FINITE, GE0, field
+
 PHASES = ("STF", "STE", "SWF", "SWE")
 STF, STE, SWF, SWE = range(4)
 PARAMS = ("K", "B", "theta_e")
@@ -27,10 +29,14 @@ TARGET = np.array(
 class Rules:
     """Thresholds of the transition rules (angles in rad, rates in rad/s, forces in N)."""
 
-    stf_angle: float = math.radians(-5.0)
-    swf_angle: float = math.radians(-10.0)
-    rate: float = -0.08
-    load: float = 0.5
+    stf_angle: float = field(math.radians(-5.0), doc="STF -> STE once the knee angle is below this, settled",
+                             check=FINITE, unit="rad")
+    swf_angle: float = field(math.radians(-10.0), doc="SWF -> SWE once the knee angle is below this, settled",
+                             check=FINITE, unit="rad")
+    rate: float = field(-0.08, doc="settled: the knee rate and its running average at least this", check=FINITE,
+                        unit="rad/s")
+    load: float = field(0.5, doc="a foot carries weight above this vertical contact force (STE -> SWF, SWE -> STF)",
+                        check=GE0, unit="N")
 
 
 @struct.dataclass

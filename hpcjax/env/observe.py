@@ -1,6 +1,6 @@
 """What the learners see of one gait cycle, and what of their human action the walker feels.
 
-`cfg` is the trial's config (hpcjax.train.trial.TrialConfig); the functions read the fields
+`cfg` is the trial's config (hpcjax.train.config.TrialConfig); the functions read the fields
 they name. Leg and phase order as in hpcjax.env.rollout.
 """
 from __future__ import annotations

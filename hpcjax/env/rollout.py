@@ -11,6 +11,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from hpcjax.control import fsic
+from hpcjax.fields import FINITE, MAX_DURATION, MAX_LENGTH, MAX_SUBSTEPS, Choice, count, field, upto
 from hpcjax.gait import safety
 from hpcjax.gait import features
 from hpcjax.gait.features import KneeFeatures
@@ -19,29 +20,38 @@ from hpcjax.sim.model import PLATFORM_TOP, Walker
 from hpcjax.sim.tasks import Task
 
 SENSOR_NOISE_DEG = 0.2 * 0.6351
+INTEGRATORS = {"trapezoid": 0.5, "euler": 1.0}  # name -> theta of dynamics.advance
 
 
 @struct.dataclass
 class SimConfig:
     """What shapes the compiled program (static) and the gait bookkeeping constants."""
 
-    duration: float = struct.field(pytree_node=False, default=2.2)
-    tick: float = struct.field(pytree_node=False, default=1e-3)
-    substeps: int = struct.field(pytree_node=False, default=1)  # physics steps per 1 ms tick
-    backend: str = struct.field(pytree_node=False, default="analytic")  # or "mjx"
+    duration: float = field(2.2, doc="one evaluation's walk", check=upto(MAX_DURATION), unit="s", static=True)
+    tick: float = field(1e-3, doc="control tick", check=upto(1.0), unit="s", static=True)
+    substeps: int = field(1, doc="physics steps per control tick", check=count(MAX_SUBSTEPS), static=True)
+    backend: str = field("analytic", doc="simulator rigid-body terms: closed form or MuJoCo MJX",
+                         check=Choice(("analytic", "mjx")), static=True)
     # "trapezoid": linearly implicit trapezoidal step (theta = 1/2, second order); "euler": the
     # first-order linearly implicit Euler step of engine v1 (run it with substeps=2)
-    integrator: str = struct.field(pytree_node=False, default="trapezoid")
-    feature_rate: float = struct.field(pytree_node=False, default=300.0)  # Hz, the authors' recording rate
-    rules: fsic.Rules = fsic.Rules()
-    bounds: safety.Bounds = safety.Bounds()
-    ref_step: float = 0.75  # lambda_o, m
-    human_gain: float = 1.0 / 0.75  # hip swing amplitude change per metre of step-length offset
-    # which hips the human's step-length channel drives: "prosthetic" (the residual-limb hip,
-    # the authors' right-hip human actuator in WalkerModel_RK_Torque_dual_ba_short.osim) or "both"
-    human_hips: str = struct.field(pytree_node=False, default="prosthetic")
-    fall_height: float = 0.6  # pelvis height (m, above the platform top) that counts as a fall
-    sensor_noise_deg: float = SENSOR_NOISE_DEG
+    integrator: str = field("trapezoid", doc="physics step: linearly implicit trapezoid or Euler (engine v1)",
+                            check=Choice(tuple(INTEGRATORS)), static=True)
+    # the gait's samples are duration x rate per walk
+    feature_rate: float = field(300.0, doc="sampling rate of the gait features (the authors' recording rate)",
+                                check=upto(1e5), unit="Hz", static=True)
+    rules: fsic.Rules = field(fsic.Rules(), doc="thresholds of the FS-IC phase transitions")
+    bounds: safety.Bounds = field(safety.Bounds(), doc="success band and failure bounds of a phase")
+    ref_step: float = field(0.75, doc="reference step length lambda_o", check=upto(MAX_LENGTH), unit="m")
+    human_gain: float = field(1.0 / 0.75, doc="hip swing amplitude change per metre of step-length offset",
+                              check=FINITE, unit="1/m")
+    # "prosthetic": the residual-limb hip, the authors' right-hip human actuator in
+    # WalkerModel_RK_Torque_dual_ba_short.osim
+    human_hips: str = field("prosthetic", doc="which hips the human's step-length channel drives",
+                            check=Choice(("prosthetic", "both")), static=True)
+    fall_height: float = field(0.6, doc="pelvis height above the platform top that counts as a fall",
+                               check=upto(MAX_LENGTH, lo_open=False), unit="m")
+    sensor_noise_deg: float = field(SENSOR_NOISE_DEG, doc="std of the sensor noise on the measured peak errors",
+                                    check=upto(180.0, lo_open=False), unit="deg")
 
     @property
     def ticks(self) -> int:
@@ -105,8 +115,6 @@ def human_amplitude(cfg: SimConfig, human_action):
         return jnp.stack([jnp.ones_like(scaled), scaled])
     raise ValueError(f"unknown human_hips {cfg.human_hips!r}; choose 'prosthetic' or 'both'")
 
-
-INTEGRATORS = {"trapezoid": 0.5, "euler": 1.0}  # name -> theta of dynamics.advance
 
 
 def integrator_theta(name: str) -> float:

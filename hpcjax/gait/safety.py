@@ -11,14 +11,20 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from hpcjax.fields import field, upto
+
 
 @struct.dataclass
 class Bounds:
-    success_peak_deg: float = 1.5
-    success_duration: float = 0.02
+    success_peak_deg: float = field(1.5, doc="success band: |peak error| below this", check=upto(180.0), unit="deg")
+    success_duration: float = field(0.02, doc="success band: |duration error| below this, a fraction of the cycle",
+                                    check=upto(1.0))
     # NumPy float64 defaults: a config made before hpcjax.configure() (float64) must not hold float32
-    fail_peak_deg: jnp.ndarray = struct.field(default_factory=lambda: 2.0 * np.array([7.0, 5.0, 6.0, 4.0]))
-    fail_duration: float = 0.12
+    fail_peak_deg: jnp.ndarray = field(default_factory=lambda: 2.0 * np.array([7.0, 5.0, 6.0, 4.0]),
+                                       doc="failure: |peak error| reaches this, per phase (STF, STE, SWF, SWE)",
+                                       check=upto(180.0), unit="deg")
+    fail_duration: float = field(0.12, doc="failure: |duration error| reaches this, a fraction of the cycle",
+                                 check=upto(1.0))
 
 
 def status(b: Bounds, dp_deg, dd):

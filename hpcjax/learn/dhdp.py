@@ -33,6 +33,7 @@ import jax.numpy as jnp
 from jax import lax
 from flax import struct
 
+from hpcjax import fields
 from hpcjax.learn import networks as nets
 from hpcjax.learn.config import N_PHASES, LearnConfig
 
@@ -71,16 +72,10 @@ def init(key, cfg: DHDPConfig = DHDPConfig()) -> DHDPState:
     return _fresh(key, cfg.n_hidden, cfg.critic_bias, cfg.activation, cfg.gradients)
 
 
-RULES = {"activation": nets.ACTIVATIONS, "gradients": nets.GRADIENTS, "actor_rule": ("paper", "published"),
-         "actor_state": ("new", "previous"), "critic_action": ("policy", "applied"),
-         "cost_form": ("authors", "engine-v1")}
-
-
 def check_rules(cfg: DHDPConfig) -> None:
-    """ValueError naming a rule switch (static string field) with an unknown value."""
-    for k, valid in RULES.items():
-        if getattr(cfg, k) not in valid:
-            raise ValueError(f"learn.{k} = {getattr(cfg, k)!r}; valid: {', '.join(valid)}")
+    """ValueError naming a rule switch (static string field) with an unknown value (the valid
+    values are stated at LearnConfig's fields)."""
+    fields.check_choices(cfg, "learn.")
 
 
 def _act_fn(cfg: DHDPConfig):

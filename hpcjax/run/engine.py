@@ -26,7 +26,7 @@ from typing import Callable
 
 import numpy as np
 
-from hpcjax.run import spec as spec_mod
+from hpcjax.run import configs
 from hpcjax.run import store
 
 # ----------------------------------------------------------------------------- compile bookkeeping
@@ -72,9 +72,9 @@ class Programs:
             raise ValueError(f"task_input {task_input!r}: 'traced' or 'constant'")
         self.sharding = s = devices.trial_sharding(mesh)
         if task_input == "traced":
-            with_hp = lambda hp, task: spec_mod.apply_hparams(cfg, hp).replace(task=task)
+            with_hp = lambda hp, task: configs.apply_hparams(cfg, hp).replace(task=task)
         else:
-            with_hp = lambda hp, task: spec_mod.apply_hparams(cfg, hp)
+            with_hp = lambda hp, task: configs.apply_hparams(cfg, hp)
         rows = P(devices.AXIS)
 
         def per_device(f, n_in):
@@ -215,7 +215,7 @@ class GroupResult:
     the evaluation pass and the kept-impedance check (or None), the final state, and timing."""
 
     rows: np.ndarray  # indices into the group's trials
-    trials: object  # spec.Trials of those rows
+    trials: object  # run.trials.Trials of those rows
     records: object
     eval: object
     state: object
@@ -352,7 +352,7 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
 def train(cfg, algo, trials, *, chunk: int = 25, eval_steps: int = 0, walker=None, mesh=None,
           checkpoint_dir=None, checkpoint_every: int = 1, resume: bool = False,
           progress_fn: Callable | None = None, keep_walks: int = 0) -> GroupResult:
-    """The Python API: train `trials` (spec.batch(seeds, inits)) of one config and algorithm
+    """The Python API: train `trials` (run.trials.batch(seeds, inits)) of one config and algorithm
     for cfg.steps learning steps, its task compiled in; no files unless checkpoint_dir."""
     from hpcjax.scale import devices
     from hpcjax.sim import model

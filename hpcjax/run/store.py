@@ -22,20 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from hpcjax import io, provenance
+from hpcjax.fields import config_dict  # noqa: F401 (re-exported: a config's JSON view, as config.json holds it)
 
 # ----------------------------------------------------------------------------- records and fingerprints
-
-
-def config_dict(cfg) -> dict:
-    """A JSON-able view of a (nested) flax.struct config."""
-
-    def conv(x):
-        if dataclasses.is_dataclass(x):
-            return {f.name: conv(getattr(x, f.name)) for f in dataclasses.fields(x)}
-        a = np.asarray(x)
-        return a.tolist() if a.ndim else a.item()
-
-    return conv(cfg)
 
 
 def fingerprint(cfg, algo_name: str, trials, chunk: int, **layout) -> dict:

@@ -37,10 +37,14 @@ import numpy as np
 from flax import struct
 
 from hpcjax.control import fsic
+from hpcjax.fields import GT0, UNIT, Range, field, upto
 
 RAMP_PATH = Path(__file__).resolve().parents[2] / "models" / "ramp_intact.json"
 RAMP_LEARNABLE_PATH = RAMP_PATH.with_name("ramp_intact_learnable.json")
 RAMP_SLOPE = math.radians(11.5)
+
+
+_QUARTER = Range(-math.pi / 2, math.pi / 2, lo_open=True, hi_open=True)  # an angle within +-90 deg
 
 
 def _target():
@@ -49,19 +53,26 @@ def _target():
 
 @struct.dataclass
 class Task:
-    time_scale: float = 1.0  # hip trajectory speed-up factor
-    slope: float = 0.0  # platform incline, rad (positive: uphill in +x)
+    """A walking task (set by the command's task names, never by a config file)."""
+
+    time_scale: float = field(1.0, doc="hip trajectory speed-up factor", check=GT0)
+    slope: float = field(0.0, doc="platform incline (positive: uphill in +x)", check=_QUARTER, unit="rad")
     # 1: start in the slope frame (the pelvis lifted to the level start's foot depth, its
     # velocity rotated by the slope); 0: the level initial state as it is
-    slope_start: float = 1.0
-    # 1: the level start's pelvis position also rotated about the ramp's pivot (with
-    # hip_frame = 1 the whole walker is the level start turned onto the slope)
-    start_rotate: float = 0.0
-    hip_frame: float = 0.0  # 1: hip angles prescribed about the slope normal, 0: about the vertical
-    hip_flexion: float = 0.0  # rad added to both hips (incline walking flexes the hip more)
-    hip_gain: float = 1.0  # hip swing about its mean, x this
-    cycle_window: float = 0.0  # 1: the feature window is SimConfig.duration / time_scale
-    intact: np.ndarray = struct.field(default_factory=_target)  # (12,) the intact knee's impedance
+    slope_start: float = field(1.0, doc="1: start in the slope frame, 0: the level initial state as it is", check=UNIT)
+    # with hip_frame = 1 the whole walker is the level start turned onto the slope
+    start_rotate: float = field(0.0, doc="1: the level start's pelvis position also rotated about the ramp's pivot",
+                                check=UNIT)
+    hip_frame: float = field(0.0, doc="1: hip angles prescribed about the slope normal, 0: about the vertical",
+                             check=UNIT)
+    hip_flexion: float = field(0.0, doc="added to both hips (incline walking flexes the hip more)", check=_QUARTER,
+                               unit="rad")
+    hip_gain: float = field(1.0, doc="hip swing about its mean, x this", check=upto(2.0))
+    cycle_window: float = field(0.0, doc="1: the feature window is SimConfig.duration / time_scale", check=UNIT)
+    # K, B >= 0 and theta_e within a turn are checked where they are read (models/ramp_intact*.json,
+    # ramp_identified); a stiffness or damping above 1000 is a typo
+    intact: np.ndarray = field(default_factory=_target, doc="the intact knee's impedance (12 values, K, B, theta_e "
+                               "per phase)", check=Range(-math.pi, 1000.0))
 
 
 def ramp_identified(learnable: bool = False) -> dict:

@@ -31,88 +31,15 @@ from flax import struct
 from hpcjax.env import cost, human as env_human, observe as env_observe, rollout
 from hpcjax.env.action import clip_impedance  # noqa: F401 (re-exported: part of this module's API)
 from hpcjax.env.action import explore, explore_human, network_units, next_impedance
-from hpcjax.env.observe import STATE_FORMS, observe
+from hpcjax.env.observe import observe
 from hpcjax.env.resets import Safety, all_finite, safety
-from hpcjax.learn import dhdp
 from hpcjax.learn import human as human_learner
-from hpcjax.learn.config import LearnConfig
 from hpcjax.learn.registry import Algorithm
 from hpcjax.sim import model
-from hpcjax.sim.tasks import Task
+# the trial's settings and their checks (re-exported: part of this module's API)
+from hpcjax.train.config import TrialConfig, check_rules, human_weights  # noqa: F401
 
 N_PHASES = 4
-
-
-@struct.dataclass
-class TrialConfig:
-    """One trial's settings. The defaults are protocol `authors` (hpcjax.train.protocol, which
-    names each rule switch, its source and its engine-v1 value)."""
-
-    sim: rollout.SimConfig = rollout.SimConfig()
-    learn: LearnConfig = LearnConfig()
-    task: Task = Task()
-    steps: int = struct.field(pytree_node=False, default=300)
-    protocol: str = struct.field(pytree_node=False, default="authors")  # the preset these rules came from
-    # rule 1: "none": the human's v enters only the cost; "hip_swing": it also scales the
-    # prosthetic hip's swing (the same walker for every algorithm: single's v is 0)
-    human_model: str = struct.field(pytree_node=False, default="none")
-    # the physical human (hpcjax.env.human), the same in every arm: "none": the intact knee
-    # keeps the target impedance; "authors": the driver's frozen human adjusts it by
-    # a_h * bounds * 0.3 after every evaluation (MARL_framework.m l.84, l.141, l.173);
-    # "adaptive": the same human keeps learning online with its own critic (hpcjax.learn.human)
-    human: str = struct.field(pytree_node=False, default="none")
-    # the human's pre-trained weights ("": the shipped models/human_authors.npz; config.json
-    # records the file's sha256)
-    human_weights: str = struct.field(pytree_node=False, default="")
-    human_range: float = 0.3  # the intact safety box: target -+ human_range |target|, clipped there
-    human_lr: float = 0.1  # "adaptive": the human's learning rate (critic and actor)
-    human_gamma: float = 0.9  # "adaptive": the human's discount
-    # rule 10: the previous state the critic (and its policy action) reads: "paper": x(t-1) as
-    # the actor saw it; "published": its symmetry entries x5 again (prevstate_x = 5*[state
-    # 5*[STSI SLSI]], MARL_framework.m l.174-175)
-    critic_prev_state: str = struct.field(pytree_node=False, default="paper")
-    # rule 2: the symmetry entries of the state: "authors": the indices (L - R)/(L + R);
-    # "engine-v1": stance and step errors over stance_bound / step_bound. Networks read
-    # state_scale times the normalised features; the cost reads them unscaled.
-    state_form: str = struct.field(pytree_node=False, default="authors")
-    state_scale: float = 5.0
-    # rule 4: "authors": in-band phases are not updated, act x in_band_scale and are not
-    # explored; |lam_i - lam_o| > step_band forces every status to 0 (no phase counts as in band)
-    in_band_rule: str = struct.field(pytree_node=False, default="authors")
-    in_band_scale: float = 0.2
-    step_band: float = 0.02  # m
-    update_on_failure: bool = struct.field(pytree_node=False, default=False)  # rule 5
-    # rule 8: "authors": score_cost is U without the human terms and success is read from the
-    # evaluation pass; "engine-v1": score_cost is the learner's own U, success from training
-    score: str = struct.field(pytree_node=False, default="authors")
-    conv_window: int = struct.field(pytree_node=False, default=10)
-    conv_min: int = 7  # phases in the success band at least this often in the window
-    stop_on_convergence: bool = struct.field(pytree_node=False, default=True)
-    # the engine's compaction (hpcjax.run.engine): a converged (done) trial stops walking the
-    # simulator, its later records replayed from the gait it keeps. The tests find the same bits on and off for batches of up to 32 lanes, but
-    # two full reproductions (160 trials, 2 devices) whose walking batches went 160 -> 64 -> 16
-    # and 160 -> 64 gave different records for the study that differed: at that size a result
-    # depends on the batch layout, as it does on the device count (README, "converged trials");
-    # the cost policy's layout is a function of the run's counts, so a re-run or a resume
-    # reproduces it bit for bit
-    compact: bool = struct.field(pytree_node=False, default=True)
-    # when to move the walking lanes to a smaller batch: "cost" when that saves at least
-    # compact_min_saving lane-steps of walking over the remaining chunks (the price of
-    # compiling the smaller program: on the 2-core machine a cold compile, 13-15 s, buys about
-    # 15,000 lane-steps), "eager" at every smaller batch size of the ladder
-    compact_policy: str = struct.field(pytree_node=False, default="cost")
-    compact_min_saving: int = struct.field(pytree_node=False, default=20000)
-    sensor_noise: bool = struct.field(pytree_node=False, default=True)
-    explore: bool = struct.field(pytree_node=False, default=True)
-    learn_enabled: bool = struct.field(pytree_node=False, default=True)
-    # the impedance is held (no action applied): the kept-impedance check (make_keep_check)
-    hold: bool = struct.field(pytree_node=False, default=False)
-    stance_bound: float = 0.05  # s: normalises the stance-time error for the networks
-    step_bound: float = 0.05  # m: normalises the step-length error
-    reset_all_after: int = 3
-    quick_fail_steps: int = 5
-    reinit_after: int = 3
-    k_max_factor: float = 3.0  # impedance stays within [0, k_max_factor * target] for K and B
 
 
 @struct.dataclass
@@ -194,24 +121,6 @@ def learn_mask(cfg: TrialConfig, status, usable):
     if cfg.in_band_rule == "authors":
         m = m & (status != 1)
     return m
-
-
-def check_rules(cfg: TrialConfig) -> None:
-    """ValueError naming a trial rule switch with an unknown value (checked before compiling)."""
-    valid = {"human_model": ("none", "hip_swing"), "state_form": STATE_FORMS,
-             "in_band_rule": ("authors", "engine-v1"), "score": ("authors", "engine-v1"),
-             "human": env_human.MODELS, "critic_prev_state": ("paper", "published")}
-    for k, ok in valid.items():
-        if getattr(cfg, k) not in ok:
-            raise ValueError(f"{k} = {getattr(cfg, k)!r}; valid: {', '.join(ok)}")
-    dhdp.check_rules(cfg.learn)
-
-
-def human_weights(cfg: TrialConfig) -> dict:
-    """The physical human's starting networks (NumPy; ValueError naming a bad weights file)."""
-    if cfg.human == "none":
-        return env_human.zero_weights()
-    return env_human.load_weights(cfg.human_weights or None)
 
 
 def init_learner(cfg: TrialConfig, algo: Algorithm, key, init_impedance):
