@@ -87,17 +87,7 @@ def _simulate(args) -> int:
     if args.json:  # the answer first: a file that fails to write afterwards does not lose it
         print(json.dumps(d, indent=2), flush=True)
     else:
-        print(f"valid: {d['valid']}   task: {args.task}   human action: {v:+.3f} m")
-        print(f"{'phase':6s} {'prosthetic peak':>16s} {'intact peak':>12s} {'dur P':>7s} {'dur I':>7s} {'status':>6s}")
-        for ph in d["status"]:
-            p, i = d["prosthetic"][ph], d["intact"][ph]
-            fmt = lambda x, f: "nan" if x is None else format(x, f)
-            print(f"{ph:6s} {fmt(p['peak_deg'], '16.2f')} {fmt(i['peak_deg'], '12.2f')} "
-                  f"{fmt(p['duration_frac'], '7.3f')} {fmt(i['duration_frac'], '7.3f')} {d['status'][ph]:+6d}")
-        print(f"heel strikes  prosthetic {d['heel_strikes_s']['prosthetic']}  intact {d['heel_strikes_s']['intact']}")
-        print(f"stance time   prosthetic {d['stance_time_s']['prosthetic']}  intact {d['stance_time_s']['intact']}")
-        print(f"step length   prosthetic {d['step_length_m']['prosthetic']}  intact {d['step_length_m']['intact']}",
-              flush=True)
+        print(simulate_text(d, args.task), flush=True)
     if args.trace_csv:
         gait_report.write_trace_csv(args.trace_csv, trace)
     if args.plot:
@@ -112,6 +102,36 @@ def _simulate(args) -> int:
         n = animate.render(args.render, trace, slope=float(task.slope), fps=args.fps, speed=args.speed)
         print(f"wrote {args.render} ({n} frames)", file=sys.stderr)
     return 0
+
+
+def simulate_text(d: dict, task: str) -> str:
+    """`hpcjax simulate`'s table: every number with its unit, rounded to what the simulator
+    resolves (angles 0.01°, times 1 ms, lengths 1 mm, fractions 0.001); "—" where the gait has
+    no value (an invalid gait: `invalid_reason`)."""
+    def fmt(x, f, unit=""):  # "—" takes the width of the number it stands for
+        return format("—", f">{f.split('.')[0] or 0}") if x is None else format(x, f) + unit
+
+    legs = ("prosthetic", "intact")
+    head = f"valid gait: {'yes' if d['valid'] else 'no (' + d['invalid_reason'] + ')'}   task: {task}   " \
+           f"human action: {d['human_action_m'] * 1000:+.1f} mm"
+    lines = [head, f"{'phase':6s} {'prosthetic peak':>16s} {'intact peak':>12s} {'duration P':>11s} {'duration I':>11s}"
+                   f" {'status':>7s}",
+             f"{'':6s} {'(deg)':>16s} {'(deg)':>12s} {'(of cycle)':>11s} {'(of cycle)':>11s} {'':>7s}"]
+    words = {1: "band", 0: "off", -1: "fail"}
+    for ph in d["status"]:
+        p, i = d["prosthetic"][ph], d["intact"][ph]
+        lines.append(f"{ph:6s} {fmt(p['peak_deg'], '16.2f')} {fmt(i['peak_deg'], '12.2f')} "
+                     f"{fmt(p['duration_frac'], '11.3f')} {fmt(i['duration_frac'], '11.3f')} {words[d['status'][ph]]:>7s}")
+    lines.append("status: band = in the band, off = outside it, fail = beyond the failure bound")
+    def row(name, key, unit):
+        def value(x):
+            return " to ".join(fmt(y, ".3f", unit) for y in x) if isinstance(x, list) else fmt(x, ".3f", unit)
+        return f"{name:15s}" + "   ".join(f"{leg} {value(d[key][leg])}" for leg in legs)
+
+    lines += [row("analysed cycle", "heel_strikes_s", " s"), row("stance time", "stance_time_s", " s"),
+              row("step length", "step_length_m", " m"),
+              f"{'walking speed':15s}{fmt(d['walk']['speed_along_surface_m_s'], '.3f', ' m/s')} along the surface"]
+    return "\n".join(lines)
 
 
 class _Version(argparse.Action):

@@ -25,7 +25,7 @@ def write_report(spec, out: Path) -> tuple[str, list[Path]]:
     animation (gait_before_after.gif) from the finished studies."""
     import numpy as np
 
-    from hpcjax.report import paper
+    from hpcjax.report import curves, figures, paper
     from hpcjax.run import store
     from hpcjax.sim import tasks
 
@@ -49,32 +49,34 @@ def write_report(spec, out: Path) -> tuple[str, list[Path]]:
     label = paper.algo_label
     bench_runs = {label(a): r for a, (_, _, r) in bench.items()}
     f2 = out / "figure2_convergence_success.png"
-    paper.figure_outcomes(f2, bench_runs, steps, f"Figure 2: convergence and success on {bt} ground",
+    outcome = {"eval": "success (evaluation pass)", "train": "convergence"}[split]
+    figures.figure_outcomes(f2, bench_runs, steps, f"Figure 2: convergence steps and {outcome} on {bt} ground",
                           paper={label(a): paper.PAPER_TABLE1[a] for a in bench if a in paper.PAPER_TABLE1},
                           success_split=split)
     f3 = out / "figure3_training_curves.png"
-    paper.figure_curves(f3, bench_runs, "train", f"Figure 3: training on {bt} ground",
-                        paper=paper.paper_curve_values({label(a): a for a in bench}))
+    algos = {label(a): a for a in bench}
+    curves.figure_curves(f3, bench_runs, "train", f"Figure 3: training on {bt} ground",
+                         paper=figures.paper_curve_values(algos), algos=algos)
     f4 = out / "figure4_evaluation_curves.png"
-    paper.figure_curves(f4, {label(a): evals[name][2] for a, (name, _, _) in bench.items()}, "eval",
-                        f"Figure 4: evaluation pass on {bt} ground (learned policies, no learning or noise; "
-                        f"first {proto['eval_seeds']} seeds)")
+    curves.figure_curves(f4, {label(a): evals[name][2] for a, (name, _, _) in bench.items()}, "eval",
+                         f"Figure 4: evaluation pass on {bt} ground (learned policies, no learning or noise; "
+                         f"first {proto['eval_seeds']} seeds)", algos=algos)
     files += [f2, f3, f4]
     if rel is not None:
         a = rel["algorithm"]
         runs = {t: recs[by[(a, t)]] for t in dict.fromkeys([bt, *rel["tasks"]]) if (a, t) in by}
         f5 = out / "figure5_reliability.png"
-        paper.figure_reliability(f5, runs, steps, f"Figure 5: reliability of {label(a)} across tasks", success_split=split)
+        figures.figure_reliability(f5, runs, steps, f"Figure 5: reliability of {label(a)} across tasks", success_split=split)
         files.append(f5)
 
     rec = bench[ref][2]
-    imp_after, v_after, k = paper.learned_impedance(rec, 0)
+    imp_after, v_after, k = figures.learned_impedance(rec, 0)
     converged = not bool(rec["train_active"][0, -1])
-    traces, gaits = paper.knee_traces(proto["cfg"].sim, tasks.get(bt), np.stack([rec["inits"][0], imp_after]),
+    traces, gaits = figures.knee_traces(proto["cfg"].sim, tasks.get(bt), np.stack([rec["inits"][0], imp_after]),
                                       [float(rec["train_v"][0, 0]), v_after])
     fk = out / "knee_profiles.png"
     trials, _, _ = paper.counts(rec)
-    paper.figure_knee_profiles(
+    figures.figure_knee_profiles(
         fk, traces, gaits,
         ["before: the initial impedance (learning step 1)",
          f"after: the impedance of learning step {k + 1} ({'converged' if converged else 'not converged; last step'})"
@@ -86,11 +88,14 @@ def write_report(spec, out: Path) -> tuple[str, list[Path]]:
     from hpcjax.report import animate
 
     fa = out / "gait_before_after.gif"
+    diff_deg, diff_t = figures.knee_difference(traces)
     animate.animate(fa, [jax_tree_index(traces, 0), jax_tree_index(traces, 1)],
                     ["before tuning: the initial impedance", f"after tuning: the impedance of learning step {k + 1}"],
                     slope=float(tasks.get(bt).slope),
                     title=f"{label(ref)} on {bt} ground, trial 1 (seed {int(rec['seeds'][0])}, impedance row "
-                          f"{int(rec['rows'][0])}): one 2.2 s evaluation before and after tuning")
+                          f"{int(rec['rows'][0])}): one 2.2 s evaluation before and after tuning;\nthe two walks differ "
+                          f"by at most {diff_deg:.1f}° of prosthetic knee angle (at t = {diff_t:.2f} s): compare the "
+                          f"knee-angle plots below the walkers")
     files.append(fa)
     return md, files
 
@@ -127,8 +132,9 @@ def _reproduce(args) -> int:
 
 def _studies_and_report(spec, out, cfg_path, held, args, t_begin) -> int:
     from hpcjax import run
+    from hpcjax.report import tables
 
-    outcome = run.execute(spec, out, resume=True, progress=not args.quiet, lock=held)
+    outcome = run.execute(spec, out, resume=True, progress=not args.quiet, lock=held, tables=tables.write_run_tables)
     held.acquire()  # (held already, unless every study had finished before: the report is one writer's too)
     timing = {g.id: {"algo": g.algo, "task": g.task, "skipped": g.id in outcome["skipped"],
                      "wall_s": outcome["timing"].get(g.id, {}).get("group_wall_s", 0.0),

@@ -51,8 +51,10 @@ def _sweep(args) -> int:
         t = g["timing"].get("0") or {}
         c = t.get("compiled", {}).get("chunk")
         rate = t.get("evaluations_per_s")
-        success = ", ".join(format(p["train"]["success_rate"]["mean"], ".2f") for p in g["points"])
-        line = f"{gid}: {summ['trials_per_group']} trials, success by point {success}"
+        by_point = lambda split, name: ", ".join(f"{p[split][name]['k']}/{p[split][name]['n']}" for p in g["points"])
+        line = f"{gid}: {summ['trials_per_group']} trials, converged by point {by_point('train', 'converged')}"
+        if all("eval" in p for p in g["points"]):
+            line += f", success (evaluation pass) by point {by_point('eval', 'success')}"
         if c:
             line += f"; chunk compile {c['compile_s']:.1f} s{' (from the cache)' if c['from_cache'] else ''}"
         if rate:

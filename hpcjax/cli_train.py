@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 import os
 from pathlib import Path
 
@@ -52,7 +51,9 @@ def _train(args) -> int:
                            checkpoint_every=args.checkpoint_every, eval_steps=args.eval_steps,
                            keep_walks=args.keep_walks,
                            protocol=args.protocol, config=args.config, overrides=config_overrides(args))
-    outcome = run.execute(spec, args.out, resume=args.resume, progress=not args.quiet)
+    from hpcjax.report import tables
+
+    outcome = run.execute(spec, args.out, resume=args.resume, progress=not args.quiet, tables=tables.write_run_tables)
     if outcome["skipped"]:
         print(f"{args.out}: run already finished; results left as they are")
     return 0
@@ -86,34 +87,31 @@ def _identify_ramp(args) -> int:
     return 0
 
 
-def _fmt(d):
-    if not d or d.get("mean") is None:
-        return "—"
-    m, s = d["mean"], d["std"]
-    mag = max(abs(m), abs(s))
-    digits = 3 if mag == 0 else (max(0, 3 - int(math.floor(math.log10(mag)))) if mag < 100 else 1)
-    return f"{m:.{digits}f} ± {s:.{digits}f}"
-
-
 def _diverged(part) -> str:
     """Trials whose cost or weights became non-finite ("—": records made before it was counted)."""
     n = part.get("diverged")
-    return "—" if n is None else f"{n} of {part['trials']}"
+    return "—" if n is None else f"{n} of {part['trials']} trials"
 
 
 def report_table(runs: dict, prefix: str = "train") -> str:
-    from hpcjax.report import metrics
+    """`hpcjax report`'s table of one split: every criterion as Table 1 writes it (paper.cell:
+    mean ± std [95 % CI] (n, and why trials lack a value), and the split's outcome under its own
+    name as k of n, the rate [Clopper-Pearson 95 % CI])."""
+    from hpcjax.report import metrics, paper
 
-    head = "| run | algo | task | trials (seeds) | " + " | ".join(metrics.CRITERIA) + " | safety resets | diverged |"
+    crits = metrics.criteria(prefix)
+    head = ("| run | algo | task | trials (seeds) | " + " | ".join(paper.CRITERION_NAMES[c] for c in crits)
+            + " | safety resets (learning steps per trial) | diverged |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for label, (summ, _) in runs.items():
         for algo, s in summ.items():
             part = s.get(prefix)
             if part is None:
                 continue
-            cells = [_fmt(part[c]) for c in metrics.CRITERIA]
-            lines.append(f"| {label} | {algo} | {s.get('task', '')} | {part['trials']} ({part['seeds']}) | " + " | ".join(cells)
-                         + f" | {_fmt(part['safety_resets'])} | {_diverged(part)} |")
+            n = part["trials"]
+            cells = [paper.cell(part[c], c, n) for c in crits]
+            lines.append(f"| {label} | {algo} | {s.get('task', '')} | {n} ({part['seeds']}) | " + " | ".join(cells)
+                         + f" | {paper.cell(part['safety_resets'], 'safety_resets', n)} | {_diverged(part)} |")
     return "\n".join(lines)
 
 
@@ -130,12 +128,25 @@ def _unique_names(folders) -> list[str]:
     return names
 
 
+def report_folder(runs) -> Path:
+    """Where `hpcjax report` writes without --out: beside the first run folder, never inside
+    one (a run folder is written only by its own run): runs/demo -> runs/demo_report."""
+    first = Path(os.path.abspath(runs[0]))
+    return first.with_name(first.name + "_report")
+
+
 def _report(args) -> int:
     from hpcjax import io
     from hpcjax.report import curves
     from hpcjax.run import results
 
-    io.check_writable(args.out or args.runs[0], "--out" if args.out else "the run folder", folder=True)
+    out = Path(args.out) if args.out else report_folder(args.runs)
+    io.check_writable(out, "--out" if args.out else "the report folder (beside the first run; --out to choose)",
+                      folder=True)
+    for d in map(Path, args.runs):
+        if out.resolve() == d.resolve() or d.resolve() in out.resolve().parents:
+            raise ValueError(f"--out {out}: inside the run folder {d}, which only its own run writes; "
+                             "choose a folder beside it")
     from hpcjax.report import tables
 
     runs, written = {}, []
@@ -157,7 +168,7 @@ def _report(args) -> int:
             from hpcjax.report import progress
 
             clash = sum(f.name == d.name for f, _ in folders) > 1  # two unfinished runs named alike: both kept
-            png = (Path(args.out) if args.out else d) / f"progress_{label.replace('/', '_') if clash else d.name}.png"
+            png = out / f"progress_{label.replace('/', '_') if clash else d.name}.png"
             last = max(r["step"] for r in progress.read(d / "metrics.csv"))
             written.append(progress.plot(d / "metrics.csv", png,
                                          f"{d.name}, unfinished: metrics of each finished chunk up to step {last}"))
@@ -173,17 +184,19 @@ def _report(args) -> int:
             raise ValueError(f"nothing to report yet in {', '.join(args.runs)}: no run has finished a chunk")
         print("\nwrote " + ", ".join(map(str, written)))
         return 0
-    print("Training (final 10 active steps; mean ± std over trials)\n")
+    print("Training: stage cost, peak error and symmetry over each trial's final 10 active learning steps; "
+          "converged: every phase in the band in >= 7 of 10 learning steps\n")
     print(report_table(runs, "train"))
     if any("eval" in s for summ, _ in runs.values() for s in summ.values()):
-        print("\nEvaluation pass (learned policy, no learning, no noise)\n")
+        print("\nEvaluation pass (learned policy, no learning, no noise); success: every phase in the band in >= 7 "
+              "of its last 10 steps\n")
         print(report_table(runs, "eval"))
-    out = Path(args.out) if args.out else Path(args.runs[0])
     recs = {k: r for k, (_, r) in runs.items()}
-    curves.plot_curves(out / "learning_curves.png", recs, "train")
+    algos = {k: next(iter(summ)) for k, (summ, _) in runs.items()}
+    curves.plot_curves(out / "learning_curves.png", recs, "train", algos=algos)
     written.append(out / "learning_curves.png")
     if any("eval_valid" in r for r in recs.values()):
-        curves.plot_curves(out / "evaluation_curves.png", recs, "eval")
+        curves.plot_curves(out / "evaluation_curves.png", recs, "eval", algos=algos)
         written.append(out / "evaluation_curves.png")
     print("\nwrote " + ", ".join(map(str, written)))
     return 0
@@ -242,5 +255,6 @@ def add_commands(sub) -> None:
     r = sub.add_parser("report", help="metrics table and learning curves of finished runs",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     r.add_argument("runs", nargs="+", help="run or sweep folders")
-    r.add_argument("--out", default=None, help="folder for the PNGs (default: the first run)")
+    r.add_argument("--out", default=None, help="folder for the PNGs (default: beside the first run, RUN_report; "
+                   "never inside a run folder)")
     r.set_defaults(run=_report)

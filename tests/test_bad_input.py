@@ -457,7 +457,7 @@ def test_report_refuses_a_summary_it_cannot_read(finished, tmp_path, capsys, sum
 def test_report_shows_the_diverged_count(finished, tmp_path, capsys):
     assert run_cli(["report", finished, "--out", tmp_path]) == 0
     out = capsys.readouterr().out
-    assert "| diverged |" in out.splitlines()[2] and "| 0 of 1 |" in out
+    assert "| diverged |" in out.splitlines()[2] and "| 0 of 1 trials |" in out
 
 
 # ----------------------------------------------------------------------------- checkpoints and Ctrl-C

@@ -4,7 +4,7 @@ with the paper's values marked; one Clopper-Pearson interval for success rates."
 import numpy as np
 import pytest
 
-from hpcjax.report import curves, metrics, paper
+from hpcjax.report import curves, figures, metrics, paper
 
 
 def _records(n_seeds, rows=2, steps=12, seed=0):
@@ -37,7 +37,8 @@ def test_few_seeds_thin_lines_no_band():
     plt = curves.plt()
     fig, axes = plt.subplots(1, 3)
     info = curves.draw_curves(axes, {"a": _records(2)}, "train")
-    assert info == {"bands": False, "per_seed": True, "seeds": {"a": 2}}
+    assert {k: info[k] for k in ("bands", "per_seed", "seeds", "hidden")} == \
+        {"bands": False, "per_seed": True, "seeds": {"a": 2}, "hidden": []}
     assert _drawn(axes) == [0, 0, 0]
     assert [len(ax.lines) for ax in axes] == [3, 3, 3]  # the mean and one line per seed
     for ax in axes:
@@ -85,7 +86,7 @@ def test_figure2_axis_from_our_steps_and_paper_in_both_panels(tmp_path):
     plt = curves.plt()
     fig, (a, b) = plt.subplots(1, 2)
     rec = _records(2)
-    paper.draw_outcomes(a, b, {"w/human (cmarl)": rec}, 12, paper={"w/human (cmarl)": paper.PAPER_TABLE1["cmarl"]})
+    figures.draw_outcomes(a, b, {"w/human (cmarl)": rec}, 12, paper={"w/human (cmarl)": paper.PAPER_TABLE1["cmarl"]})
     assert a.get_ylim()[1] < 20  # not stretched to the paper's 97 steps
     assert "paper 97" in [t.get_text() for t in a.texts]
     for ax in (a, b):
@@ -94,12 +95,14 @@ def test_figure2_axis_from_our_steps_and_paper_in_both_panels(tmp_path):
     plt.close(fig)
 
 
-def test_success_rate_is_clopper_pearson_everywhere():
+def test_converged_rate_is_clopper_pearson_everywhere():
     rec = _records(2)
     rec["train_active"][:] = True  # 0 of 4 converged
-    s = metrics.summary(rec)["success_rate"]
+    s = metrics.summary(rec)["converged"]
+    assert s["k"] == 0 and s["n"] == 4 and "std" not in s  # a proportion: k of n, no std of 0/1 values
     assert s["mean"] == 0 and s["ci95"][0] == 0 and s["ci95"][1] == pytest.approx(0.6024, abs=1e-4)
-    assert paper.describe_criterion(rec, "success_rate") == s
+    assert paper.describe_criterion(rec, "converged") == s
+    assert paper.cell(s, "converged") == "0 of 4: 0.00 [0.00, 0.60]"
 
 
 def test_a_criterion_with_nothing_above_zero_is_drawn_linear_and_said(tmp_path):

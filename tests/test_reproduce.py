@@ -82,19 +82,24 @@ def test_table1_every_algorithm_and_criterion(done):
     assert {x["algorithm"] for x in bench} == set(ALGOS)
     for a in ALGOS:
         mine = {x["criterion"]: x for x in bench if x["algorithm"] == a}
-        assert set(mine) == {"stage_cost", "peak_error", "symmetry", "convergence_steps", "success_rate"}
-        for c in ("stage_cost", "peak_error", "symmetry", "success_rate"):
+        assert set(mine) == {"stage_cost", "peak_error", "symmetry", "convergence_steps", "converged", "success"}
+        assert {mine[c]["pass"] for c in mine} == {"train", "eval"} and mine["success"]["pass"] == "eval"
+        assert mine["converged"]["pass"] == "train"
+        for c in ("stage_cost", "peak_error", "symmetry", "converged", "success"):
             x = mine[c]
             assert int(x["trials"]) == SEEDS * ROWS and int(x["seeds"]) == SEEDS and int(x["initial_impedances"]) == ROWS
             m, lo, hi = float(x["mean"]), float(x["ci95_low"]), float(x["ci95_high"])
             assert np.isfinite([m, lo, hi]).all() and lo <= m <= hi, (a, c, x)
-        assert 0.0 <= float(mine["success_rate"]["mean"]) <= 1.0
+        assert 0.0 <= float(mine["success"]["mean"]) <= 1.0 and mine["success"]["std"] == ""  # a proportion: k of n
         conv = mine["convergence_steps"]
         rec = store.load_records(out / f"level_{a}" / "records.npz")
-        n_conv = int(metrics.per_trial(rec, "train")["success"].sum())
-        assert int(conv["n"]) == n_conv  # over the converged trials only
-        # protocol authors (rule 8): success is read from the evaluation pass
-        assert float(mine["success_rate"]["mean"]) == pytest.approx(metrics.per_trial(rec, "eval")["success"].mean())
+        n_conv = int(metrics.per_trial(rec, "train")["converged"].sum())
+        assert int(conv["n"]) == n_conv == int(mine["converged"]["k"])  # over the converged trials only
+        # success is read from the evaluation pass, and the paper's success rate stands beside it (rule 8)
+        assert float(mine["success"]["mean"]) == pytest.approx(metrics.per_trial(rec, "eval")["success"].mean())
+        if a in paper.PAPER_TABLE1 and paper.PAPER_TABLE1[a]["success"]:
+            assert float(mine["success"]["paper_mean"]) == paper.PAPER_TABLE1[a]["success"][0]
+            assert mine["converged"]["paper_mean"] == ""
         if n_conv:
             assert 1 <= float(conv["mean"]) <= STEPS
         if a in paper.PAPER_TABLE1 and paper.PAPER_TABLE1[a]["stage_cost"]:
@@ -107,7 +112,7 @@ def test_table1_every_algorithm_and_criterion(done):
                 assert float(x["p_holm"]) >= float(x["p_value"])
                 assert int(x["n_pairs"]) == SEEDS * ROWS
     rel = [x for x in rows if x["table"] == "reliability"]
-    assert {x["task"] for x in rel} == {"ramp"} and len(rel) == 5
+    assert {x["task"] for x in rel} == {"ramp"} and len(rel) == 6
     ev = [x for x in rows if x["table"] == "evaluation"]
     assert {x["study"] for x in ev} == {f"level_{a}" for a in ALGOS} | {"ramp_cmarl"}
     assert all(np.isfinite(float(x["mean"])) for x in ev if x["study"].startswith("level_"))
@@ -166,6 +171,54 @@ def test_load_and_report_a_reproduction(done, tmp_path, capsys):
     text = capsys.readouterr().out
     assert all(f"| {out.name}/{s} |" in text for s in studies)
     assert (tmp_path / "learning_curves.png").stat().st_size > 20_000
+
+
+def _report_tables(text: str) -> list[dict]:
+    """`hpcjax report`'s markdown tables as [{run label: {column: cell}}], in print order."""
+    tables = []
+    for block in text.split("\n\n"):
+        lines = [ln for ln in block.splitlines() if ln.startswith("|")]
+        if not lines or not lines[0].startswith("| run |"):
+            continue
+        split = lambda ln: [c.strip() for c in ln.strip("|").split(" | ")]
+        head = split(lines[0])
+        tables.append({split(ln)[0]: dict(zip(head, split(ln))) for ln in lines[2:]})
+    return tables
+
+
+def test_success_names_agree_in_every_output(done, tmp_path, capsys):
+    """One word, one meaning (issue 24): each study's converged (training) and success
+    (evaluation pass) numbers are the same, under the same names, in table1.csv, table1.md,
+    the study's summary.json, the console line after the study and `hpcjax report`'s table."""
+    from hpcjax import cli
+
+    _, out, r = done
+    rows = {(x["algorithm"], x["criterion"]): x for x in _csv(out) if x["table"] == "benchmark"}
+    md = (out / "table1.md").read_text()
+    md_row = {ln.split(" | ")[0].strip("| "): ln for ln in md.splitlines() if " | ours | " in ln}
+    capsys.readouterr()
+    assert cli.main(["report", *(str(out / f"level_{a}") for a in ALGOS), "--out", str(tmp_path)]) == 0
+    train, ev = _report_tables(capsys.readouterr().out)
+    names = {c: paper.CRITERION_NAMES[c] for c in ("converged", "success")}
+    assert names == {"converged": "converged (training)", "success": "success (evaluation pass)"}
+    assert names["converged"] in next(iter(train.values())) and names["success"] not in next(iter(train.values()))
+    assert names["success"] in next(iter(ev.values())) and names["converged"] not in next(iter(ev.values()))
+    for a in ALGOS:
+        summ = json.loads((out / f"level_{a}" / "summary.json").read_text())[a]
+        assert "success_rate" not in summ["train"] and "success" not in summ["train"] and "converged" not in summ["eval"]
+        line = next(ln for ln in r.stdout.splitlines() if ln.startswith(f"{a} on level:"))
+        for name, split, table in (("converged", "train", train), ("success", "eval", ev)):
+            d = summ[split][name]
+            csv_row = rows[(a, name)]
+            assert csv_row["pass"] == split
+            assert (int(csv_row["k"]), int(csv_row["n"])) == (d["k"], d["n"]) == (d["k"], SEEDS * ROWS)
+            assert [float(csv_row[k]) for k in ("mean", "ci95_low", "ci95_high")] == pytest.approx([d["mean"], *d["ci95"]])
+            cell = paper.cell(d, name)
+            assert cell == f"{d['k']} of {d['n']}: {d['mean']:.2f} [{d['ci95'][0]:.2f}, {d['ci95'][1]:.2f}]"
+            assert table[f"level_{a}"][names[name]] == cell  # `hpcjax report`
+            assert cell in md_row[names[name]]  # table1.md
+            word = {"converged": "converged", "success": "success (evaluation pass)"}[name]
+            assert f"{word} {d['k']} of {d['n']} ({d['mean']:.2f}, 95 % CI [{d['ci95'][0]:.2f}, " in line  # console
 
 
 def test_rerun_skips_finished_and_resumes_unfinished(done):
@@ -296,7 +349,8 @@ def test_paired_tests_pair_by_seed_and_row():
     assert t["peak_error"]["p"] == 1.0 and t["symmetry"]["p"] == 1.0  # identical on every pair
     # convergence: 3 steps against never (= steps + 1 = 7)
     assert t["convergence_steps"]["median_diff"] == pytest.approx(3 - 7) and t["convergence_steps"]["p"] == pytest.approx(2 / 2**n)
-    assert t["success_rate"]["discordant"] == [n, 0] and t["success_rate"]["p"] == pytest.approx(2 * 0.5**n)
+    assert t["converged"]["discordant"] == [n, 0] and t["converged"]["p"] == pytest.approx(2 * 0.5**n)
+    assert "success" not in t  # no evaluation pass in these records
     # only common (seed, row) trials are paired
     part = paper.subset(other, np.arange(n) < 5)
     assert paper.paired_tests(ref, part)["stage_cost"]["n"] == 5

@@ -85,7 +85,9 @@ def test_records_and_summary_contents(uninterrupted):
         assert s["trials"] == 4 and s["seeds"] == 2
         for k in ("stage_cost", "peak_error", "symmetry"):
             assert np.isfinite(s[k]["mean"]) and s[k]["ci95"][0] <= s[k]["mean"] <= s[k]["ci95"][1]
-        assert 0.0 <= s["success_rate"]["mean"] <= 1.0
+        outcome = {"train": "converged", "eval": "success"}[part]
+        assert 0.0 <= s[outcome]["mean"] <= 1.0 and s[outcome]["k"] <= s[outcome]["n"] == 4
+        assert ({"converged", "success"} - {outcome}).pop() not in s  # each split's outcome under its own name
     cfg = json.loads((uninterrupted / "config.json").read_text())
     assert cfg["algo"] == "cmarl" and cfg["steps"] == 60
     # the default protocol, and every rule switch, are named in the run's config
@@ -132,6 +134,49 @@ def test_report_writes_table_and_curves(uninterrupted, tmp_path):
         assert (tmp_path / name).stat().st_size > 20_000
 
 
+def _listing(folder: Path) -> dict:
+    import hashlib
+
+    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_report_writes_beside_the_run_never_inside(uninterrupted, tmp_path):
+    """Without --out, `hpcjax report` writes RUN_report beside the run: the run folder, which
+    only its own run writes, is byte for byte unchanged; an --out inside it is refused."""
+    before = _listing(uninterrupted)
+    r = subprocess.run([sys.executable, "-m", "hpcjax.cli", "report", str(uninterrupted)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    beside = uninterrupted.with_name(uninterrupted.name + "_report")
+    assert (beside / "learning_curves.png").stat().st_size > 20_000 and str(beside / "learning_curves.png") in r.stdout
+    assert _listing(uninterrupted) == before
+    r = subprocess.run([sys.executable, "-m", "hpcjax.cli", "report", str(uninterrupted), "--out",
+                        str(uninterrupted / "figures")], capture_output=True, text=True)
+    assert r.returncode == 2 and "only its own run writes" in r.stderr and _listing(uninterrupted) == before
+
+
+def test_report_reads_a_summary_written_before_the_outcomes_had_names(uninterrupted, tmp_path):
+    """summary.json of older runs kept every split's outcome as success_rate (mean, std, n, ci95):
+    read on, as converged (train) and success (eval)."""
+    import shutil
+
+    old = tmp_path / "old"
+    shutil.copytree(uninterrupted, old)
+    summ = json.loads((old / "summary.json").read_text())
+    new = {split: summ["cmarl"][split][name] for split, name in (("train", "converged"), ("eval", "success"))}
+    for split, name in (("train", "converged"), ("eval", "success")):
+        d = summ["cmarl"][split].pop(name)
+        summ["cmarl"][split]["success_rate"] = {"mean": d["mean"], "std": 0.5, "n": d["n"], "ci95": d["ci95"]}
+    (old / "summary.json").write_text(json.dumps(summ))
+    r = subprocess.run([sys.executable, "-m", "hpcjax.cli", "report", str(old), "--out", str(tmp_path / "figs")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    from hpcjax.report import paper
+
+    for name, d in (("converged", new["train"]), ("success", new["eval"])):
+        assert f"| {paper.cell(d, name)} |" in r.stdout
+
+
 @pytest.mark.parametrize(
     "change, message",
     [
@@ -168,11 +213,12 @@ def test_load_a_train_run(uninterrupted):
     assert r.kind == "run" and r.summary["cmarl"]["train"]["trials"] == 4
     t, s = r.trials, r.steps
     assert set(t["split"]) == {"train", "eval"} and set(t["seed"]) == {0, 1} and set(t["row"]) == {0, 1}
-    assert len(t) == 4 * 2 * 9 and set(t["metric"]) >= {"success", "diverged", "unsafe_walks"}
+    assert len(t) == 4 * 2 * 9 and set(t["metric"]) >= {"converged", "success", "diverged", "unsafe_walks"}
+    assert set(t.query("metric == 'converged'")["split"]) == {"train"} and set(t.query("metric == 'success'")["split"]) == {"eval"}
     assert (t["algo"] == "cmarl").all() and (t["task"] == "level").all()
     assert len(s) == 4 * (60 + 4) * 7 and s["step"].min() == 1 and s["step"].max() == 60
-    rate = t.query("split == 'train' and metric == 'success'")["value"].mean()
-    assert rate == r.summary["cmarl"]["train"]["success_rate"]["mean"]
+    rate = t.query("split == 'train' and metric == 'converged'")["value"].mean()
+    assert rate == r.summary["cmarl"]["train"]["converged"]["mean"]
     written = pd.read_csv(uninterrupted / "trials.csv")
     assert written[["seed", "row", "split", "metric"]].equals(t[["seed", "row", "split", "metric"]])
     assert np.allclose(written["value"], t["value"], equal_nan=True)

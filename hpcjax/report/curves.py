@@ -10,6 +10,10 @@ What a curve shows, per run:
 - with BAND_MIN_SEEDS or more, a band: the 95 % bootstrap percentile interval of that mean
   (seeds resampled with replacement, fixed generator), which lies inside the range of the
   seeds' own values, so it never reaches zero on the log axis and nothing is clipped.
+Colours: one per algorithm (`palette_colour`, the registry's order), the same in `hpcjax report`
+and `hpcjax reproduce`; runs of one algorithm (a figure across tasks) take C0, C1, ... in order.
+The first run is drawn on top; where two runs' mean curves lie within OVERLAP of each other
+(one hides the other), the caption says so. The legend sits below the panels, off the data.
 The stage cost starts at learning step 2: step t's stage cost scores the outcome of step
 t - 1's action (hpcjax.train.trial.Record.stage_cost), so step 1 has none.
 """
@@ -32,6 +36,31 @@ BAND_MIN_SEEDS = 5
 BOOTSTRAP = 2000
 STAGE_COST_NOTE = "stage cost starts at step 2 (it scores the outcome of the previous step's action)"
 REFERENCE_STYLE = {"marker": "D", "mfc": "none", "ms": 7, "mew": 1.5}
+OVERLAP = 0.05  # relative: mean curves closer than this at every step are said to hide one another
+
+
+def palette_colour(algo: str | None, index: int) -> str:
+    """The one palette: an algorithm's colour by its place in the registry (C0 cmarl, C1 single,
+    ...); without a known algorithm, by the run's index."""
+    from hpcjax.learn import registry
+
+    names = list(registry.ALGORITHMS)
+    return f"C{names.index(algo) % 10}" if algo in names else f"C{index % 10}"
+
+
+def _hidden_pairs(means: dict) -> list:
+    """[(label a, label b)] of runs whose mean curves (on the steps both have) lie within OVERLAP
+    of each other: drawn alike, the later would hide under the earlier."""
+    labels, out = list(means), []
+    for i, a in enumerate(labels):
+        for b in labels[i + 1:]:
+            x, y = means[a], means[b]
+            n = min(len(x), len(y))
+            x, y = x[:n], y[:n]
+            ok = np.isfinite(x) & np.isfinite(y) & (np.abs(x) + np.abs(y) > 0)
+            if ok.any() and np.all(np.abs(x[ok] - y[ok]) <= OVERLAP * np.maximum(np.abs(x[ok]), np.abs(y[ok]))):
+                out.append((a, b))
+    return out
 
 
 def plt():
@@ -111,20 +140,27 @@ def _positive_limits(values, pad: float = 1.6):
     return v.min() / pad, v.max() * pad
 
 
-def draw_curves(axes, runs: dict, prefix: str = "train", paper: dict | None = None) -> dict:
+def draw_curves(axes, runs: dict, prefix: str = "train", paper: dict | None = None, algos: dict | None = None,
+                legend: str = "below") -> dict:
     """The three criteria per step on `axes` (three log axes), one colour per run (see the
-    module docstring). paper: {run label: {criterion: (mean, std)}} drawn as references at the
-    last step. Returns {"bands": bool (any run drew a band), "seeds": {label: n}}."""
+    module docstring; algos: {run label: algorithm} picks the palette's colour). paper: {run
+    label: {criterion: (mean, std)}} drawn as references at the last step. legend "below": under
+    the panels (the caller leaves room), "none": the caller draws it from info["handles"].
+    Returns {"bands": bool (any run drew a band), "seeds": {label: n}, "hidden": [...], "handles"}."""
     drawn = {k: [] for k in CURVES}
     empty = {k: [] for k in CURVES}  # runs with nothing above zero in that panel (named on it)
-    info = {"bands": False, "per_seed": False, "seeds": {}}
-    colours = {}
+    info = {"bands": False, "per_seed": False, "seeds": {}, "hidden": []}
+    colours, means = {}, {k: {} for k in CURVES}
+    algos = algos or {}
+    if len(set(algos.get(label) for label in runs)) < len(runs):  # one algorithm twice (or unknown): by order
+        algos = {}
     last_x = 1
     for c, (label, rec) in enumerate(runs.items()):
         if f"{prefix}_valid" not in rec:
             continue
-        colour = f"C{c % 10}"
+        colour = palette_colour(algos.get(label), c)
         colours[label] = colour
+        z = 3 + 0.01 * (len(runs) - c)  # the first run on top
         curves = metrics.step_curves(rec, prefix)
         n_seeds = len(np.unique(rec["seeds"]))
         info["seeds"][label] = n_seeds
@@ -133,8 +169,9 @@ def draw_curves(axes, runs: dict, prefix: str = "train", paper: dict | None = No
             x = np.arange(1, ps.shape[1] + 1)
             last_x = max(last_x, int(x[-1]))
             mean = metrics._nanmean(ps, 0)
-            ax.plot(x, np.where(mean > 0, mean, np.nan), lw=2.0, color=colour, label=label, zorder=3)
+            ax.plot(x, np.where(mean > 0, mean, np.nan), lw=2.0, color=colour, label=label, zorder=z)
             drawn[k].append(mean)
+            means[k][label] = mean
             if not np.any(np.isfinite(mean) & (mean > 0)):
                 empty[k].append(label)
             if n_seeds >= BAND_MIN_SEEDS:
@@ -148,6 +185,7 @@ def draw_curves(axes, runs: dict, prefix: str = "train", paper: dict | None = No
                     drawn[k].append(row)
                 info["per_seed"] = True
     for ax, k in zip(axes, CURVES):
+        info["hidden"] += [(a, b, k) for a, b in _hidden_pairs(means[k])]
         ax.set_title(TITLES[k] + (" (from step 2)" if k == "stage_cost" else ""), fontsize=10)
         ax.set_xlabel(STEP_LABELS.get(prefix, "step"))
         ax.set_ylabel(YLABELS[k], fontsize=9)
@@ -176,8 +214,10 @@ def draw_curves(axes, runs: dict, prefix: str = "train", paper: dict | None = No
         for ax in axes:
             ax.plot([], [], linestyle="none", color="0.3", **REFERENCE_STYLE,
                     label="paper, Table 1 (final value)")
-    if colours:
-        axes[0].legend(fontsize=7, loc="best")
+    info["handles"] = axes[0].get_legend_handles_labels()
+    if colours and legend == "below":
+        axes[0].figure.legend(*info["handles"], fontsize=8, loc="lower center", frameon=False,
+                              ncol=min(len(info["handles"][0]), 5), bbox_to_anchor=(0.5, 0.0))
     return info
 
 
@@ -188,6 +228,12 @@ def caption(info: dict) -> str:
         parts.append(f"thin lines: each seed (no band from fewer than {BAND_MIN_SEEDS} seeds)")
     if info["bands"]:
         parts.append("band: 95 % bootstrap interval of the mean over seeds")
+    pairs = {}
+    for a, b, k in info.get("hidden", []):
+        pairs.setdefault((a, b), []).append(TITLES[k])
+    for (a, b), panels in pairs.items():
+        parts.append(f"{b} lies under {a} in {', '.join(panels)} (means within {OVERLAP:.0%} at every step; "
+                     f"{a} drawn on top)")
     parts.append(STAGE_COST_NOTE)
     return ";\n".join(parts)
 
@@ -205,18 +251,21 @@ def counts_text(runs: dict) -> str:
                                           ((k, c(r)) for k, r in runs.items()))
 
 
-def figure_curves(path, runs: dict, prefix: str, title: str, paper: dict | None = None) -> None:
-    """Stage cost, peak error and symmetry per step of every run, side by side, in one PNG."""
+def figure_curves(path, runs: dict, prefix: str, title: str, paper: dict | None = None,
+                  algos: dict | None = None) -> None:
+    """Stage cost, peak error and symmetry per step of every run, side by side, in one PNG, the
+    legend below them."""
     runs = {k: r for k, r in runs.items() if f"{prefix}_valid" in r}
     if not runs:
         raise ValueError(f"no run has {prefix!r} records to draw")
-    fig, axes = plt().subplots(1, 3, figsize=(15, 4.6))
-    info = draw_curves(axes, runs, prefix, paper)
+    fig, axes = plt().subplots(1, 3, figsize=(15, 5.2))
+    info = draw_curves(axes, runs, prefix, paper, algos)
+    rows = -(-len(info["handles"][0]) // 5)
     fig.suptitle(f"{title}\n{counts_text(runs)}\n{caption(info)}", fontsize=9)
-    save_figure(fig, path, dpi=110)
+    save_figure(fig, path, dpi=110, rect=(0, 0.05 * rows, 1, 1))
 
 
-def plot_curves(path, runs: dict, prefix: str = "train", title: str = "") -> None:
+def plot_curves(path, runs: dict, prefix: str = "train", title: str = "", algos: dict | None = None) -> None:
     """`hpcjax report`'s learning_curves.png / evaluation_curves.png: figure_curves of the runs."""
     what = {"train": "Training", "eval": "Evaluation pass (learned policy, no learning or noise)"}[prefix]
-    figure_curves(path, runs, prefix, f"{what}{': ' + title if title else ''}")
+    figure_curves(path, runs, prefix, f"{what}{': ' + title if title else ''}", algos=algos)

@@ -54,7 +54,7 @@ def _pair(ra: dict, rb: dict):
 
 def _success_diff(ra, rb, split="eval") -> dict:
     ia, ib = _pair(ra, rb)
-    a, b = paper._success(ra, split)[ia], paper._success(rb, split)[ib]
+    a, b = paper.outcome(ra, split)[ia], paper.outcome(rb, split)[ib]
     t = paper.mcnemar_exact(a, b)
     return {"diff": t["mean_diff"], "p": t["p"], "discordant": t["discordant"]}
 
@@ -75,8 +75,8 @@ def table1(folder: Path) -> dict:
     for a, rec in recs.items():
         t = metrics.per_trial(rec)
         row = {c: _desc(t[c]) for c in ("stage_cost", "peak_error", "symmetry", "convergence_steps")}
-        row["success_eval"] = _prop(paper._success(rec, "eval"))
-        row["success_train"] = _prop(paper._success(rec, "train"))
+        row["success_eval"] = _prop(paper.outcome(rec, "eval"))
+        row["success_train"] = _prop(paper.outcome(rec, "train"))
         if a != "cmarl":
             row["vs_cmarl"] = {"success_eval": _success_diff(recs["cmarl"], rec, "eval"),
                                "success_train": _success_diff(recs["cmarl"], rec, "train"),
@@ -91,7 +91,7 @@ def reliability(folder: Path) -> dict:
     for task, rec in recs.items():
         t = metrics.per_trial(rec)
         valid = rec["train_valid"].astype(bool)
-        row = {"success_eval": _prop(paper._success(rec, "eval")), "success_train": _prop(t["success"]),
+        row = {"success_eval": _prop(paper.outcome(rec, "eval")), "success_train": _prop(t["converged"]),
                "convergence_steps": _desc(t["convergence_steps"]),
                "resets_per_trial": float(np.mean(rec["train_reset"].sum(axis=(1, 2)))),
                "invalid_fraction": float(1.0 - valid.mean()),
@@ -171,8 +171,8 @@ def ablation(folder: Path) -> dict:
     out = {}
     for v in variants:
         rc, rs = _load(recs_dir / f"{v}-cmarl-level.npz"), _load(recs_dir / f"{v}-single-level.npz")
-        out[v] = {"cmarl": _prop(paper._success(rc, "eval")), "single": _prop(paper._success(rs, "eval")),
-                  "cmarl_train": _prop(paper._success(rc, "train")), "single_train": _prop(paper._success(rs, "train")),
+        out[v] = {"cmarl": _prop(paper.outcome(rc, "eval")), "single": _prop(paper.outcome(rs, "eval")),
+                  "cmarl_train": _prop(paper.outcome(rc, "train")), "single_train": _prop(paper.outcome(rs, "train")),
                   "success_eval": _success_diff(rc, rs, "eval"), "stage_cost": _value_diff(rc, rs, "stage_cost"),
                   "v": {k: vs[k] for k in ("abs_v_median_m", "corr", "corr_ci95")} if (vs := v_stats(rc)) else None}
     return out
@@ -244,7 +244,7 @@ def render_table1(data: dict) -> str:
                     txt += f"; {_delta(r['vs_cmarl'][c])}"
                 cells.append(txt)
             lines.append(f"| {name if i == 0 else ''} | {m} | " + " | ".join(cells) + " |")
-        key = {"success_eval": "success_rate", "success_train": None}.get(c, c)
+        key = {"success_eval": "success", "success_train": None}.get(c, c)
         if key:
             cells = []
             for a in BENCH:
@@ -355,7 +355,7 @@ def render_findings(data: dict) -> str:
     for m in data["models"]:
         c, s = t1[m]["cmarl"], t1[m]["single"]
         d, sc = s["vs_cmarl"]["success_eval"], s["vs_cmarl"]["stage_cost"]
-        paper_gap = paper.PAPER_TABLE1["cmarl"]["success_rate"][0] - paper.PAPER_TABLE1["single"]["success_rate"][0]
+        paper_gap = paper.PAPER_TABLE1["cmarl"]["success"][0] - paper.PAPER_TABLE1["single"]["success"][0]
         inside = d["diff"]["ci95"][0] <= paper_gap <= d["diff"]["ci95"][1]
         out.append(
             f"- **human = {m}: w/human {c['success_eval']['rate']:.2f} vs wout/human {s['success_eval']['rate']:.2f} "

@@ -9,10 +9,12 @@ convergence, or the end of training):
 - symmetry: (|SI_stance| + |SI_step|) / 2 with SI = (L - R)/(L + R);
 - convergence_steps: learning steps until every phase was in the success band >= 7 of 10
   (NaN for trials that never converged);
-- success: training: 1 if the trial converged; evaluation pass: 1 if every phase was in the
-  band in >= 7 of its last 10 steps (the learned policy holds the gait); kept-impedance check
-  (prefix "kept"): 1 if every phase was in the band in >= 7 of its 10 walks at the impedance
-  the trial kept (trial.make_keep_check); success_rate is the mean;
+- converged (training only): 1 if the trial converged (every phase in the success band in >= 7 of
+  10 learning steps, TrialConfig.conv_min of conv_window); its rate is the converged rate;
+- success (evaluation pass only): 1 if every phase was in the band in >= 7 of the pass's last 10
+  steps (the learned policy holds the gait);
+- kept_success (kept-impedance check only): 1 if every phase was in the band in >= 7 of its 10
+  walks at the impedance the trial kept (trial.make_keep_check);
 - safety_resets: learning steps with any safety reset;
 - unsafe_walks: walks while active with a phase outside the failure bounds (status -1) or no
   usable gait (a fall): on a person, a stumble;
@@ -21,8 +23,9 @@ convergence, or the end of training):
   networks were then re-initialised); the summary counts such trials (None: records made
   before this was recorded).
 summary() also counts the evaluations without a usable gait by reason (invalid_evaluations).
-Aggregates: mean, std (ddof 1), n and a 95 % t confidence interval of the mean; the success rate
-with the Clopper-Pearson exact interval (describe_proportion).
+Aggregates: mean, std (ddof 1), n and a 95 % t confidence interval of the mean, clipped to the
+quantity's range (RANGES: a cost is >= 0) and none from fewer than MIN_CI_N values; the 0/1
+outcomes (OUTCOME) as k of n with the Clopper-Pearson exact interval (describe_proportion).
 """
 from __future__ import annotations
 
@@ -33,7 +36,22 @@ from hpcjax.gait.safety import Bounds
 FAIL_PEAK_DEG = np.asarray(Bounds().fail_peak_deg)  # the failure bounds normalise the peak error
 COST_SCALE = 25.0
 CONV_MIN = 7  # of the last 10 steps in the band (TrialConfig.conv_min)
-CRITERIA = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "success_rate")
+CRITERIA = ("stage_cost", "peak_error", "symmetry", "convergence_steps")  # read from every split
+# the 0/1 outcome of each split, one name per meaning: training convergence, the evaluation
+# pass, the kept-impedance check
+OUTCOME = {"train": "converged", "eval": "success", "kept": "kept_success"}
+OUTCOME_TEXT = {"converged": "converged (training)", "success": "success (evaluation pass)",
+                "kept_success": "kept success (kept-impedance check)"}
+# the values a quantity can take (a confidence interval is clipped to them)
+RANGES = {"stage_cost": (0.0, np.inf), "peak_error": (0.0, np.inf), "symmetry": (0.0, 1.0),
+          "convergence_steps": (1.0, np.inf), "safety_resets": (0.0, np.inf), "unsafe_walks": (0.0, np.inf),
+          "walks_to_band": (1.0, np.inf)}
+MIN_CI_N = 3  # no t interval from fewer values (cells say "no interval")
+
+
+def criteria(split: str) -> tuple:
+    """The criteria of a split's summary: CRITERIA and the split's outcome."""
+    return CRITERIA + (OUTCOME[split],)
 
 
 def _nanmean(a, axis):
@@ -74,7 +92,8 @@ def per_trial(rec: dict, prefix: str = "train", window: int = 10) -> dict:
         out[k] = _nanmean(np.where(win, c, np.nan), -1)
     conv = converged_at(rec, prefix)
     out["convergence_steps"] = np.where(conv >= 0, conv + 1, np.nan).astype(np.float64)
-    out["success"] = (conv >= 0).astype(np.float64)
+    if prefix == "train":
+        out["converged"] = (conv >= 0).astype(np.float64)
     if prefix == "eval":  # the evaluation pass never stops early: success = holding the band at its end
         band = rec["eval_band"] if "eval_band" in rec else rec["eval_status"] == 1
         held = np.sum(band[:, -window:], axis=1) >= CONV_MIN
@@ -82,7 +101,7 @@ def per_trial(rec: dict, prefix: str = "train", window: int = 10) -> dict:
     if prefix == "kept":  # the kept impedance held: every phase in the band in >= 70 % of its walks (7 of 10)
         band = rec["kept_band"]
         held = np.sum(band, axis=1) >= np.ceil(CONV_MIN / 10 * band.shape[1] - 1e-9)
-        out["success"] = np.all(held, axis=-1).astype(np.float64)
+        out["kept_success"] = np.all(held, axis=-1).astype(np.float64)
     out["safety_resets"] = rec[f"{prefix}_reset"].any(axis=-1).sum(axis=1).astype(np.float64)
     if f"{prefix}_status" in rec:  # (records written before these metrics may lack the status)
         unsafe = (rec[f"{prefix}_status"] == -1).any(axis=-1) | ~rec[f"{prefix}_valid"].astype(bool)
@@ -95,8 +114,10 @@ def per_trial(rec: dict, prefix: str = "train", window: int = 10) -> dict:
     return out
 
 
-def describe(values) -> dict:
-    """mean, std, n, 95 % CI of the mean (t distribution) over the finite values."""
+def describe(values, bounds=(-np.inf, np.inf)) -> dict:
+    """mean, std, n and the 95 % CI of the mean (t distribution) over the finite values, clipped
+    to `bounds` (the quantity's range: a t interval knows no range); ci95 [None, None] from
+    fewer than MIN_CI_N values (a t interval from 2 values is 12.7 standard errors wide)."""
     from scipy import stats
 
     a = np.asarray(values, dtype=np.float64)
@@ -106,32 +127,35 @@ def describe(values) -> dict:
         return {"mean": None, "std": None, "n": 0, "ci95": [None, None]}
     mean = float(a.mean())
     std = float(a.std(ddof=1)) if n > 1 else 0.0
-    half = float(stats.t.ppf(0.975, n - 1) * std / np.sqrt(n)) if n > 1 else 0.0
-    return {"mean": mean, "std": std, "n": n, "ci95": [mean - half, mean + half]}
+    if n < MIN_CI_N:
+        return {"mean": mean, "std": std, "n": n, "ci95": [None, None]}
+    half = float(stats.t.ppf(0.975, n - 1) * std / np.sqrt(n))
+    lo, hi = bounds
+    return {"mean": mean, "std": std, "n": n, "ci95": [float(max(mean - half, lo)), float(min(mean + half, hi))]}
 
 
-def describe_proportion(successes) -> dict:
-    """mean (the rate), std (ddof 1), n and the Clopper-Pearson exact 95 % interval of a
-    success rate: the one interval of a proportion everywhere (summary.json, Table 1, figures);
-    unlike a t interval it stays within [0, 1] and is not [0, 0] at 0 of n."""
+def describe_proportion(outcomes) -> dict:
+    """k of n (the 1s of a 0/1 outcome), the rate (mean) and its Clopper-Pearson exact 95 %
+    interval: the one interval of a proportion everywhere (summary.json, Table 1, figures);
+    unlike a t interval it stays within [0, 1], is not [0, 0] at 0 of n, and is exact at any n."""
     from scipy import stats
 
-    s = np.asarray(successes, dtype=np.float64)
+    s = np.asarray(outcomes, dtype=np.float64)
     s = s[np.isfinite(s)]
     n, k = int(s.size), int(np.sum(s))
     if n == 0:
-        return {"mean": None, "std": None, "n": 0, "ci95": [None, None]}
+        return {"k": 0, "n": 0, "mean": None, "ci95": [None, None]}
     ci = stats.binomtest(k, n).proportion_ci(0.95, method="exact")
-    return {"mean": k / n, "std": float(np.std(s, ddof=1)) if n > 1 else 0.0, "n": n,
-            "ci95": [float(ci.low), float(ci.high)]}
+    return {"k": k, "n": n, "mean": k / n, "ci95": [float(ci.low), float(ci.high)]}
 
 
 def summary(rec: dict, prefix: str = "train", window: int = 10) -> dict:
     t = per_trial(rec, prefix, window)
-    out = {k: describe(v) for k, v in t.items() if k not in ("success", "diverged")}
-    out["success_rate"] = describe_proportion(t["success"])
+    outcome = OUTCOME[prefix]
+    out = {k: describe(v, RANGES.get(k, (-np.inf, np.inf))) for k, v in t.items() if k not in (outcome, "diverged")}
+    out[outcome] = describe_proportion(t[outcome])
     out["diverged"] = int(t["diverged"].sum()) if "diverged" in t else None
-    out["trials"] = int(len(t["success"]))
+    out["trials"] = int(len(rec["seeds"]))
     out["seeds"] = int(len(np.unique(rec["seeds"])))
     out["initial_impedances"] = int(len(np.unique(rec["rows"])))
     if f"{prefix}_invalid_reason" in rec:
@@ -146,10 +170,10 @@ def invalid_counts(reason) -> dict:
     return {name: int(np.sum(np.asarray(reason) == code)) for code, name in enumerate(INVALID_REASONS) if code > 0}
 
 
-def proportion_counts(successes) -> dict:
+def proportion_counts(outcomes) -> dict:
     """describe_proportion as the study reports keep it: k, n, rate and the Clopper-Pearson CI."""
-    d = describe_proportion(successes)
-    return {"k": int(np.nansum(successes)), "n": d["n"], "rate": d["mean"], "ci95": d["ci95"]}
+    d = describe_proportion(outcomes)
+    return {"k": d["k"], "n": d["n"], "rate": d["mean"], "ci95": d["ci95"]}
 
 
 BOOTSTRAP_RESAMPLES = 10_000

@@ -11,9 +11,10 @@ reproduction, and the long tables a run folder keeps beside records.npz.
 Columns, both tables: run (the folder, the study of a reproduction, or the sweep group and
 point), algo, task, trial (index within the run), seed, row (initial impedance row),
 impedance_file, one column per swept hyper-parameter (sweeps), split ("train" or "eval"),
-metric, value; `steps` adds step (1-based). Per-step metrics: stage_cost, peak_error, symmetry
+metric, value; `steps` adds step (1-based). Each split's 0/1 outcome has its own metric name:
+converged (split train), success (split eval: the evaluation pass), kept_success (split kept). Per-step metrics: stage_cost, peak_error, symmetry
 (hpcjax.report.metrics.step_curves; NaN where the gait was not valid, and stage cost from
-step 2), valid, active, safety_reset and in_band (every phase in the success band) as 0/1.
+step 2), valid, active, safety_reset and in_band (every phase in the band) as 0/1.
 `r.progress` is the run's metrics.csv (written per chunk) when there is one, and `r.summary`
 the parsed summary.json(s).
 """
@@ -27,8 +28,8 @@ import numpy as np
 
 from hpcjax.report import metrics
 
-TRIAL_METRICS = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "success", "safety_resets",
-                 "unsafe_walks", "walks_to_band")
+TRIAL_METRICS = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "converged", "success",
+                 "kept_success", "safety_resets", "unsafe_walks", "walks_to_band")
 STEP_METRICS = ("stage_cost", "peak_error", "symmetry", "valid", "active", "safety_reset", "in_band")
 STEPS_FILE, TRIALS_FILE = "steps.csv.gz", "trials.csv"
 

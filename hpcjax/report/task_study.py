@@ -195,7 +195,7 @@ def _rel_row(rec: dict, level: dict | None) -> dict:
 
     t = metrics.per_trial(rec)
     valid = rec["train_valid"].astype(bool)
-    row = {"success_eval": human_study._prop(paper._success(rec, "eval")), "success_train": human_study._prop(t["success"]),
+    row = {"success_eval": human_study._prop(paper.outcome(rec, "eval")), "success_train": human_study._prop(t["converged"]),
            "resets_per_trial": float(np.mean(rec["train_reset"].sum(axis=(1, 2)))),
            "invalid_fraction": float(1.0 - valid.mean()), "invalid": metrics.invalid_counts(rec["train_invalid_reason"]),
            "scored_fraction": float(np.mean(np.isfinite(rec["train_stage_cost"]))),
@@ -232,7 +232,7 @@ def reliability(runs: Path) -> dict:
 def figure5(runs: Path, out: Path) -> list[Path]:
     """Figure 5 on the tasks of issue 21, one per human model: cmarl's training curves and
     outcomes on level ground (the full reproduction), ramp, ramp_learnable and fast."""
-    from hpcjax.report import paper
+    from hpcjax.report import figures
 
     paths = []
     for m in MODELS:
@@ -243,7 +243,7 @@ def figure5(runs: Path, out: Path) -> list[Path]:
         recs.update({t: human_study._load(new / f"{t}_cmarl" / "records.npz") for t in ("ramp", "ramp_learnable", "fast")})
         path = out / f"figure5_tasks_human_{m}.png"
         steps = int(recs["level"]["train_valid"].shape[1])
-        paper.figure_reliability(path, recs, steps, f"Figure 5 on the tasks of issue 21: cmarl, human = {m}",
+        figures.figure_reliability(path, recs, steps, f"Figure 5 on the tasks of issue 21: cmarl, human = {m}",
                                  success_split="eval")
         paths.append(path)
     return paths

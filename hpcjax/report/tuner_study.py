@@ -54,10 +54,10 @@ def row(rec: dict, budget: int) -> dict:
     """One method on one study: the two judgments, training convergence and the walk counts."""
     tr, ev, kp = (metrics.per_trial(rec, s) for s in ("train", "eval", "kept"))
     return {
-        "trials": int(len(tr["success"])),
+        "trials": int(len(tr["converged"])),
         "eval_success": _prop(ev["success"]),
-        "kept_success": _prop(kp["success"]),
-        "converged": _prop(tr["success"]),
+        "kept_success": _prop(kp["kept_success"]),
+        "converged": _prop(tr["converged"]),
         "walks_to_convergence_median": _censored_median(tr["convergence_steps"], budget),
         "walks_to_band_median": _censored_median(tr["walks_to_band"], budget),
         "unsafe_walks": metrics.bootstrap_mean_ci(tr["unsafe_walks"]),
@@ -74,7 +74,7 @@ def paired(ref: dict, other: dict, budget: int) -> dict:
     ia, ib = paper.pair_index(ref, other)
     out = {"pairs": int(ia.size)}
     for split in ("eval", "kept"):
-        a, b = metrics.per_trial(ref, split)["success"][ia], metrics.per_trial(other, split)["success"][ib]
+        a, b = paper.outcome(ref, split)[ia], paper.outcome(other, split)[ib]
         t = paper.mcnemar_exact(b, a)
         out[f"{split}_success"] = {"diff": t["mean_diff"], "p": t["p"], "discordant": t["discordant"]}
     ta, tb = metrics.per_trial(ref, "train"), metrics.per_trial(other, "train")

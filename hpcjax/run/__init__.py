@@ -1,5 +1,7 @@
 """One execution path: a Spec (hpcjax.run.spec) run by the one engine (hpcjax.run.engine)
-into the store's layout (hpcjax.run.store), tables by hpcjax.run.results.
+into the store's layout (hpcjax.run.store), tables by hpcjax.run.results. The run layer
+imports no report: a command that wants a run folder's long tables passes the report layer's
+writer (`tables=hpcjax.report.tables.write_run_tables`).
 
     spec = run.spec.for_train(algo="cmarl", task="level", impedances="experiments/quick_impedances.csv")
     run.execute(spec, "runs/demo")            # or spec.for_protocol(path), spec.for_sweep(path)
@@ -44,12 +46,13 @@ def _watch(bar, metrics_csv, group: str):
 
 
 def execute(spec, out, *, resume: bool = False, progress: bool = True, devices_per_process: int | None = None,
-            log=print, lock: FolderLock | None = None) -> dict | None:
+            log=print, lock: FolderLock | None = None, tables=None) -> dict | None:
     """Run (or continue) every unfinished group of `spec` into `out`; every process of a
     jax.distributed job calls this. Everything is checked before anything is written, and
     one process at a time writes `out` (hpcjax.run.lock; a second is refused, naming the first).
     `lock`: the caller's FolderLock of `out`, taken here when there is work and then left held
-    (the caller writes more and releases it: `hpcjax reproduce`'s report).
+    (the caller writes more and releases it: `hpcjax reproduce`'s report). `tables(folder,
+    records)`: written into each finished run folder before its summary.json (train, reproduce).
 
     Returns {"groups": {id: summary}, "timing": {id: {...}}, "skipped": [ids finished earlier]}
     for the run and studies layouts; for a sweep its merged summary on process 0 (None on the
@@ -75,13 +78,33 @@ def execute(spec, out, *, resume: bool = False, progress: bool = True, devices_p
             warnings.simplefilter("ignore")  # its warnings were given by the first check
             todo = st.check(resume)
     try:
-        return _execute(spec, out, st, todo, mesh, layout, resume=resume, progress=progress, log=log)
+        return _execute(spec, out, st, todo, mesh, layout, resume=resume, progress=progress, log=log, tables=tables)
     finally:
         if held is not None and held is not lock:
             held.release()
 
 
-def _execute(spec, out, st, todo, mesh, layout, *, resume, progress, log):
+def outcome_text(name: str, d: dict) -> str:
+    """`converged 3 of 6 (0.50, 95 % CI [0.12, 0.88])`: a split's outcome as a console line
+    gives it (k of n, the rate and its Clopper-Pearson interval from summary.json)."""
+    if not d.get("n"):
+        return f"{name} — (n 0)"
+    lo, hi = d["ci95"]
+    return f"{name} {d['k']} of {d['n']} ({d['mean']:.2f}, 95 % CI [{lo:.2f}, {hi:.2f}])"
+
+
+def summary_line(algo: str, s: dict) -> str:
+    """The console's line after a group: its trials and every split's outcome by its own name
+    (converged: training; success: the evaluation pass; kept success: the kept-impedance check)."""
+    parts = [outcome_text("converged", s["train"]["converged"])]
+    if "eval" in s:
+        parts.append(outcome_text("success (evaluation pass)", s["eval"]["success"]))
+    if "kept" in s:
+        parts.append(outcome_text("kept success", s["kept"]["kept_success"]))
+    return f"{algo} on {s['task']}: {s['train']['trials']} trials, " + ", ".join(parts)
+
+
+def _execute(spec, out, st, todo, mesh, layout, *, resume, progress, log, tables=None):
     import jax
 
     from hpcjax.learn import registry
@@ -143,14 +166,12 @@ def _execute(spec, out, st, todo, mesh, layout, *, resume, progress, log):
             group_bar.close()
         else:
             bar.trials_done(int(res.rows.size))
-        summ = st.write(g, res)
+        summ = st.write(g, res, lambda rec: results.run_summary(g, rec, res.timing, spec.eval_steps), tables=tables)
         outcome["timing"][g.id] = {**res.timing, "group_wall_s": time.perf_counter() - t_group}
         if summ is not None:
             outcome["groups"][g.id] = summ
-            t = summ[g.algo]["train"]
-            log(f"{g.algo} on {g.task}: {t['trials']} trials, success {t['success_rate']['mean']:.2f}, wall "
-                f"{res.timing['wall_s']:.1f} s ({res.timing['learning_steps_per_s'] or 0:.0f} learning steps/s); "
-                f"wrote {st.folder(g)}", flush=True)
+            log(f"{summary_line(g.algo, summ[g.algo])}; wall {res.timing['wall_s']:.1f} s "
+                f"({res.timing['learning_steps_per_s'] or 0:.0f} learning steps/s); wrote {st.folder(g)}", flush=True)
     if bar is not None:
         bar.close()
     if not sweep:

@@ -14,8 +14,12 @@ import numpy as np
 from hpcjax import io, provenance
 from hpcjax.run import store
 
-METRICS = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "success", "safety_resets", "diverged",
-           "unsafe_walks", "walks_to_band")
+# results.csv's metrics (a split has those of them it defines: converged in train, success in eval,
+# kept_success in kept; hpcjax.report.metrics.OUTCOME)
+METRICS = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "converged", "success", "kept_success",
+           "safety_resets", "diverged", "unsafe_walks", "walks_to_band")
+# the names summary.json used before each split's outcome had its own (read on, renamed)
+OLD_OUTCOME = "success_rate"
 
 
 def run_summary(group, rec: dict, timing: dict, eval_steps: int) -> dict:
@@ -79,7 +83,8 @@ def merge(out, spec, layout: dict, compute_s: float | None = None) -> dict:
             base += [_fmt_value(trials.hparams[k][t]) for k in keys]
             for s in splits:
                 for m in METRICS:
-                    table_rows.append(base + [s, m, repr(float(per[s][m][t]))])
+                    if m in per[s]:
+                        table_rows.append(base + [s, m, repr(float(per[s][m][t]))])
         pts = []
         for i, hp in enumerate(points):
             mask = rec["point"] == i
@@ -114,15 +119,25 @@ def read_results(path) -> list[dict]:
     return rows
 
 
-def _check_part(path, where: str, part) -> None:
-    """One split of a summary (train or eval) as `hpcjax report` reads it."""
+def _check_part(path, where: str, part, split: str) -> None:
+    """One split of a summary (train or eval) as `hpcjax report` reads it; a summary written
+    before the outcomes had their own names (success_rate in every split) is read on, its
+    success_rate renamed to the split's outcome (converged, success, kept_success)."""
     from hpcjax.report import metrics
 
     if not isinstance(part, dict):
         raise ValueError(f"{path}: {where} is not a table of metrics")
+    outcome = metrics.OUTCOME[split]
+    if outcome not in part and isinstance(part.get(OLD_OUTCOME), dict):
+        old = part.pop(OLD_OUTCOME)
+        if isinstance(old.get("mean"), (int, float)) and isinstance(old.get("n"), int):
+            old.setdefault("k", int(round(old["mean"] * old["n"])))
+        part[outcome] = old
     for k in (*metrics.CRITERIA, "safety_resets"):
         if not isinstance(part.get(k), dict) or not {"mean", "std"} <= set(part[k]):
             raise ValueError(f"{path}: {where} lacks the metric {k!r} (a table with mean and std)")
+    if not isinstance(part.get(outcome), dict) or not {"k", "n", "mean"} <= set(part[outcome]):
+        raise ValueError(f"{path}: {where} lacks the outcome {outcome!r} (a table with k, n and mean)")
     for k in ("trials", "seeds"):
         if isinstance(part.get(k), bool) or not isinstance(part.get(k), int):
             raise ValueError(f"{path}: {where} lacks {k!r} (an integer)")
@@ -136,7 +151,7 @@ def _check_run_summary(path, summ) -> dict:
             raise ValueError(f"{path}: {algo} has no 'train' metrics")
         for split in ("train", "eval"):
             if split in s:
-                _check_part(path, f"{algo}.{split}", s[split])
+                _check_part(path, f"{algo}.{split}", s[split], split)
     return summ
 
 
@@ -165,7 +180,7 @@ def report_runs(d, name: str | None = None) -> dict:
                 raise ValueError(f"{path}: groups.{gid}.points[{i}] has no 'train' metrics")
             for split in ("train", "eval"):
                 if split in p:
-                    _check_part(path, f"groups.{gid}.points[{i}].{split}", p[split])
+                    _check_part(path, f"groups.{gid}.points[{i}].{split}", p[split], split)
             mask = rec["point"] == i
             label = f"{name}:{gid}" + (f" {p['label']}" if p.get("label") else "")
             part = {k: p[k] for k in ("train", "eval") if k in p}

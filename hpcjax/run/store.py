@@ -200,15 +200,17 @@ class RunStore:
                 io.atomic_write_json(self.folder(g) / "config.json",
                                      {**self.spec.group_meta(g), "provenance": provenance.record()})
 
-    def write(self, group, result) -> dict:
-        """records.npz, then summary.json (the folder's done-marker); the group's summary."""
-        from hpcjax.run import results
-
+    def write(self, group, result, summarise, tables=None) -> dict:
+        """records.npz, then `tables(folder, records)`, then summary.json = `summarise(records)`
+        (the folder's done-marker, so a run killed before it redoes them all); the group's
+        summary. Both functions are the caller's (hpcjax.run.execute: hpcjax.run.results'
+        summary, a command's long tables): the store writes records and JSON, and computes nothing."""
         d = self.folder(group)
         save_records(d / "records.npz", result.trials, result.records, result.eval, kept_records=result.kept)
-        summ = results.run_summary(group, load_records(d / "records.npz"), result.timing, self.spec.eval_steps)
-        from hpcjax.report import tables  # trials.csv, steps.csv.gz: the long tables of hpcjax.load
-        tables.write_run_tables(d)
+        rec = load_records(d / "records.npz")
+        summ = summarise(rec)
+        if tables is not None:
+            tables(d, rec)
         write_json(d / "summary.json", summ)
         return summ
 
@@ -293,7 +295,8 @@ class SweepStore:
                                                   "trials_per_group": len(self.spec.trials()),
                                                   "provenance": provenance.record()})
 
-    def write(self, group, result) -> None:
+    def write(self, group, result, summarise=None, tables=None) -> None:
+        """This process's shard and timing (the merge summarises; `summarise`, `tables` unused)."""
         import jax
 
         p = jax.process_index()
