@@ -195,7 +195,9 @@ def test_success_names_agree_in_every_output(done, tmp_path, capsys):
     _, out, r = done
     rows = {(x["algorithm"], x["criterion"]): x for x in _csv(out) if x["table"] == "benchmark"}
     md = (out / "table1.md").read_text()
-    md_row = {ln.split(" | ")[0].strip("| "): ln for ln in md.splitlines() if " | ours | " in ln}
+    bench_md = md.split("\n## ")[0]  # Table 1 itself (the reliability and evaluation tables follow)
+    md_row = {ln.split(" | ")[0].strip("| "): [c.strip() for c in ln.strip("|").split(" | ")]
+              for ln in bench_md.splitlines() if " | ours | " in ln}
     capsys.readouterr()
     assert cli.main(["report", *(str(out / f"level_{a}") for a in ALGOS), "--out", str(tmp_path)]) == 0
     train, ev = _report_tables(capsys.readouterr().out)
@@ -216,7 +218,7 @@ def test_success_names_agree_in_every_output(done, tmp_path, capsys):
             cell = paper.cell(d, name)
             assert cell == f"{d['k']} of {d['n']}: {d['mean']:.2f} [{d['ci95'][0]:.2f}, {d['ci95'][1]:.2f}]"
             assert table[f"level_{a}"][names[name]] == cell  # `hpcjax report`
-            assert cell in md_row[names[name]]  # table1.md
+            assert md_row[names[name]][2 + ALGOS.index(a)] == cell  # table1.md, the algorithm's column
             word = {"converged": "converged", "success": "success (evaluation pass)"}[name]
             assert f"{word} {d['k']} of {d['n']} ({d['mean']:.2f}, 95 % CI [{d['ci95'][0]:.2f}, " in line  # console
 

@@ -48,6 +48,22 @@ def palette_colour(algo: str | None, index: int) -> str:
     return f"C{names.index(algo) % 10}" if algo in names else f"C{index % 10}"
 
 
+def figure_colours(labels: list, algos: dict) -> dict:
+    """{label: colour}: each algorithm's first run its palette colour; a second run of an
+    algorithm, or a run of none (a figure across tasks), the first colour no other run of the
+    figure has."""
+    out, seen = {}, set()
+    for i, label in enumerate(labels):
+        a = algos.get(label)
+        if a is not None and a not in seen:
+            seen.add(a)
+            out[label] = palette_colour(a, i)
+    for label in labels:
+        if label not in out:
+            out[label] = next(f"C{k}" for k in range(len(labels) + 10) if f"C{k}" not in out.values())
+    return out
+
+
 def _hidden_pairs(means: dict) -> list:
     """[(label a, label b)] of runs whose mean curves (on the steps both have) lie within OVERLAP
     of each other: drawn alike, the later would hide under the earlier."""
@@ -151,14 +167,12 @@ def draw_curves(axes, runs: dict, prefix: str = "train", paper: dict | None = No
     empty = {k: [] for k in CURVES}  # runs with nothing above zero in that panel (named on it)
     info = {"bands": False, "per_seed": False, "seeds": {}, "hidden": []}
     colours, means = {}, {k: {} for k in CURVES}
-    algos = algos or {}
-    if len(set(algos.get(label) for label in runs)) < len(runs):  # one algorithm twice (or unknown): by order
-        algos = {}
+    palette = figure_colours(list(runs), algos or {})
     last_x = 1
     for c, (label, rec) in enumerate(runs.items()):
         if f"{prefix}_valid" not in rec:
             continue
-        colour = palette_colour(algos.get(label), c)
+        colour = palette[label]
         colours[label] = colour
         z = 3 + 0.01 * (len(runs) - c)  # the first run on top
         curves = metrics.step_curves(rec, prefix)

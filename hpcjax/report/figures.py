@@ -10,7 +10,7 @@ from hpcjax.report import metrics
 from hpcjax.report.paper import PAPER_TABLE1, describe_criterion
 
 CURVES = ("stage_cost", "peak_error", "symmetry")
-STATUS_WORDS = {1: "in the success band", 0: "outside the success band", -1: "beyond the failure bound"}
+STATUS_WORDS = {1: "in the band", 0: "outside the band", -1: "beyond the failure bound"}
 
 
 def _plt():
@@ -75,7 +75,7 @@ def draw_outcomes(ax_conv, ax_succ, runs: dict, steps: int, paper: dict | None =
 
     ax_conv.yaxis.set_major_locator(MaxNLocator(integer=True))
     ax_conv.set_ylabel("learning steps to convergence\n(converged trials only)")
-    ax_conv.set_title("convergence: learning steps until every phase held the success band", fontsize=9)
+    ax_conv.set_title("convergence: learning steps until every phase held the band (≥ 7 of 10 steps)", fontsize=9)
     ax_conv.set_ylim(0, max(1.15 * conv_top, 1.0) if means or conv_top > 1 else steps)
     ax_succ.set_ylabel(f"{metrics.OUTCOME_TEXT[outcome]}\n(fraction of trials)")
     ax_succ.set_title(metrics.OUTCOME_TEXT[outcome] + (": the learned policy holds the band"

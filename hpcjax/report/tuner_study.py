@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hpcjax.report import metrics, paper, readme
+from hpcjax.report import curves, metrics, paper, readme
 
 ALGOS = ("cmarl", "single", "coma", "maddpg", "cmaes", "random", "coord")
 TUNERS = ("cmaes", "random", "coord")
@@ -286,7 +286,7 @@ def figure(data: dict, path: Path) -> Path:
     top = str(max(data["budgets"]))
     for ax, (key, s) in zip(axes, studies):
         for i, a in enumerate(ALGOS):
-            colour = f"C{i}"
+            colour = curves.palette_colour(a, i)
             c = np.asarray(s["budgets"][top]["curves"][a])
             ax.step(np.arange(1, c.size + 1), c, where="post", color=colour, lw=1.8,
                     ls="--" if a in TUNERS else "-")
@@ -304,7 +304,7 @@ def figure(data: dict, path: Path) -> Path:
         ax.grid(alpha=0.3)
     for ax in axes[len(studies):]:
         ax.axis("off")
-    handles = [Line2D([], [], color=f"C{i}", lw=1.8, ls="--" if a in TUNERS else "-", label=paper.algo_label(a))
+    handles = [Line2D([], [], color=curves.palette_colour(a, i), lw=1.8, ls="--" if a in TUNERS else "-", label=paper.algo_label(a))
                for i, a in enumerate(ALGOS)]
     handles += [Line2D([], [], color="0.3", lw=1.8, label="converged in training by walk w (300-walk sweeps)"),
                 Line2D([], [], color="0.3", marker="o", ls="none",
