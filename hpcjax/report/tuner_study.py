@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hpcjax.report import metrics, paper, readme
+from hpcjax.report import curves, metrics, paper, readme
 
 ALGOS = ("cmarl", "single", "coma", "maddpg", "cmaes", "random", "coord")
 TUNERS = ("cmaes", "random", "coord")
@@ -54,10 +54,10 @@ def row(rec: dict, budget: int) -> dict:
     """One method on one study: the two judgments, training convergence and the walk counts."""
     tr, ev, kp = (metrics.per_trial(rec, s) for s in ("train", "eval", "kept"))
     return {
-        "trials": int(len(tr["success"])),
+        "trials": int(len(tr["converged"])),
         "eval_success": _prop(ev["success"]),
-        "kept_success": _prop(kp["success"]),
-        "converged": _prop(tr["success"]),
+        "kept_success": _prop(kp["kept_success"]),
+        "converged": _prop(tr["converged"]),
         "walks_to_convergence_median": _censored_median(tr["convergence_steps"], budget),
         "walks_to_band_median": _censored_median(tr["walks_to_band"], budget),
         "unsafe_walks": metrics.bootstrap_mean_ci(tr["unsafe_walks"]),
@@ -74,7 +74,7 @@ def paired(ref: dict, other: dict, budget: int) -> dict:
     ia, ib = paper.pair_index(ref, other)
     out = {"pairs": int(ia.size)}
     for split in ("eval", "kept"):
-        a, b = metrics.per_trial(ref, split)["success"][ia], metrics.per_trial(other, split)["success"][ib]
+        a, b = paper.outcome(ref, split)[ia], paper.outcome(other, split)[ib]
         t = paper.mcnemar_exact(b, a)
         out[f"{split}_success"] = {"diff": t["mean_diff"], "p": t["p"], "discordant": t["discordant"]}
     ta, tb = metrics.per_trial(ref, "train"), metrics.per_trial(other, "train")
@@ -286,7 +286,7 @@ def figure(data: dict, path: Path) -> Path:
     top = str(max(data["budgets"]))
     for ax, (key, s) in zip(axes, studies):
         for i, a in enumerate(ALGOS):
-            colour = f"C{i}"
+            colour = curves.palette_colour(a, i)
             c = np.asarray(s["budgets"][top]["curves"][a])
             ax.step(np.arange(1, c.size + 1), c, where="post", color=colour, lw=1.8,
                     ls="--" if a in TUNERS else "-")
@@ -304,7 +304,7 @@ def figure(data: dict, path: Path) -> Path:
         ax.grid(alpha=0.3)
     for ax in axes[len(studies):]:
         ax.axis("off")
-    handles = [Line2D([], [], color=f"C{i}", lw=1.8, ls="--" if a in TUNERS else "-", label=paper.algo_label(a))
+    handles = [Line2D([], [], color=curves.palette_colour(a, i), lw=1.8, ls="--" if a in TUNERS else "-", label=paper.algo_label(a))
                for i, a in enumerate(ALGOS)]
     handles += [Line2D([], [], color="0.3", lw=1.8, label="converged in training by walk w (300-walk sweeps)"),
                 Line2D([], [], color="0.3", marker="o", ls="none",
