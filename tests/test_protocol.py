@@ -206,3 +206,27 @@ def test_readme_carries_the_protocol_table():
 
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     assert protocol.table_markdown() in readme
+
+
+def test_the_config_and_protocol_layers_import_nothing_above_them():
+    """hpcjax.fields (the bottom: no hpcjax module at all) and the trial layer (hpcjax.train) do
+    not import the execution layer (hpcjax.run) or the commands, function-level imports
+    included: the spec builds on the protocol, never the reverse (the former spec <-> protocol
+    cycle)."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "hpcjax"
+
+    def imported(path):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                yield from (a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                yield from ([node.module] + [f"{node.module}.{a.name}" for a in node.names])
+
+    assert not [m for m in imported(root / "fields.py") if m.startswith("hpcjax")]
+    for path in (root / "train").glob("*.py"):
+        above = [m for m in imported(path) if m.startswith(("hpcjax.run", "hpcjax.cli", "hpcjax.report"))
+                 or m in ("hpcjax.run", "hpcjax.report")]
+        assert not above, (path.name, above)
