@@ -185,7 +185,7 @@ def _report(args) -> int:
         print("\nwrote " + ", ".join(map(str, written)))
         return 0
     print("Training: stage cost, peak error and symmetry over each trial's final 10 active learning steps; "
-          "converged: every phase in the band in >= 7 of 10 learning steps\n")
+          "converged: every phase in the band in conv_min of conv_window learning steps (by default 7 of 10)\n")
     print(report_table(runs, "train"))
     if any("eval" in s for summ, _ in runs.values() for s in summ.values()):
         print("\nEvaluation pass (learned policy, no learning, no noise); success: every phase in the band in >= 7 "

@@ -64,7 +64,14 @@ def test_animation_side_by_side_on_the_ramp(tmp_path):
 def test_simulate_animate_cli(tmp_path, capsys):
     gif = tmp_path / "gait.gif"
     assert cli.main(["simulate", "--impedance", "target", "--animate", str(gif), "--fps", "4", "--speed", "1"]) == 0
-    assert "valid: True" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "valid gait: yes" in out
+    # every number with its unit, rounded to what the simulator resolves (it printed 16-digit step lengths)
+    import re
+
+    assert not re.search(r"\d\.\d{4,}", out), out
+    for unit in ("(deg)", "(of cycle)", " s ", " m ", " m/s", " mm"):
+        assert unit in out, unit
     _non_trivial(_frames(gif), 8)  # 2.2 s at 4 frames per second
 
 

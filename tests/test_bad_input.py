@@ -417,15 +417,16 @@ def test_an_os_error_while_writing_is_one_line(finished, tmp_path, capsys):
     top-level handler says "cannot write PATH: reason", exit 2, no traceback."""
     run = tmp_path / "run"
     shutil.copytree(finished, run)
-    png = run / "learning_curves.png"
+    (tmp_path / "run_report").mkdir()  # where `report` writes without --out: beside the run
+    png = tmp_path / "run_report" / "learning_curves.png"
     png.write_bytes(b"old")
     if shutil.which("chattr") is None or subprocess.run(["chattr", "+i", str(png)], capture_output=True).returncode:
         pytest.skip("chattr +i is not available here")
     try:
-        before = checksums(run)
+        before = checksums(tmp_path)
         line = refused(capsys, ["report", run], f"cannot write {png}", "Operation not permitted")
         assert line.startswith("hpcjax report: error: ")
-        assert checksums(run) == before
+        assert checksums(tmp_path) == before
     finally:
         subprocess.run(["chattr", "-i", str(png)], check=True)
 
@@ -617,7 +618,7 @@ def test_a_diverged_trial_is_reported_and_alone(diverging_sweep, tmp_path, capsy
     capsys.readouterr()
     assert run_cli(["report", diverging_sweep, "--out", tmp_path]) == 0
     table = capsys.readouterr().out
-    assert f"lr_critic=2.0 | {POISON} | level | 1 (1) |" in table and "| 1 of 1 |" in table
+    assert f"lr_critic=2.0 | {POISON} | level | 1 (1) |" in table and "| 1 of 1 trials |" in table
 
     # the other trial of the batch is unaffected: the same lane of a calm sweep, bit for bit,
     # and (a second check) a sweep interrupted before its merge, whose shard is then damaged,

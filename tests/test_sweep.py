@@ -251,9 +251,12 @@ def test_single_process_results_table(single):
     head = (single / "results.csv").read_text().splitlines()[0]
     assert head == ("group,algo,task,trial,seed,impedance_file,row,learn.lr_critic,sim.sensor_noise_deg,"
                     "split,metric,value")
-    assert len(rows) == 2 * 9 * 2 * len(results.METRICS)
+    # each split's outcome under its own name: converged (train), success (eval: the evaluation pass)
+    per_split = {s: [m for m in results.METRICS if m not in {"converged", "success", "kept_success"} - {own}]
+                 for s, own in (("train", "converged"), ("eval", "success"))}
+    assert len(rows) == 2 * 9 * sum(len(m) for m in per_split.values()) == 2 * 9 * 2 * (len(results.METRICS) - 2)
     assert {(r["group"], r["split"], r["metric"]) for r in rows} == {
-        (g, s, m) for g in GROUPS for s in ("train", "eval") for m in results.METRICS}
+        (g, s, m) for g in GROUPS for s, ms in per_split.items() for m in ms}
     rec = _records(single, "cmarl-level")
     assert rec["train_impedance"].shape == (9, 6, 12) and rec["eval_impedance"].shape == (9, 2, 12)
     assert rec["trial"].tolist() == list(range(9)) and rec["hp_learn.lr_critic"].tolist() == [0.05] * 3 + [0.1] * 3 + [0.2] * 3

@@ -230,7 +230,7 @@ def test_chunk_metrics_of_an_all_invalid_chunk_are_nan_not_a_crash():
     rules) has no stage cost: metrics.csv gets NaN, where it used to raise float(None)."""
     from hpcjax.report import progress
 
-    m = {"stage_cost": progress._over_trials(np.full(4, np.nan)), "valid": progress._fraction(np.zeros((4, 2), bool))}
+    m = {"stage_cost": progress._over_trials(np.full(4, np.nan), "stage_cost"), "valid": progress._fraction(np.zeros((4, 2), bool))}
     rows = progress.rows("g", 1, 2, m)
     assert rows[0][3:] == ["stage_cost", "nan", "nan", "nan", 0]
     assert rows[1][3:] == ["valid", "0.0", "0.0", repr(m["valid"]["ci_high"]), 8]

@@ -12,8 +12,9 @@ What a curve shows, per run:
   seeds' own values, so it never reaches zero on the log axis and nothing is clipped.
 Colours: one per algorithm (`palette_colour`, the registry's order), the same in `hpcjax report`
 and `hpcjax reproduce`; runs of one algorithm (a figure across tasks) take C0, C1, ... in order.
-The first run is drawn on top; where two runs' mean curves lie within OVERLAP of each other
-(one hides the other), the caption says so. The legend sits below the panels, off the data.
+The first run is drawn on top; where two runs' mean curves lie within OVERLAP of each other on
+most steps (one hides the other), the caption says so. The legend sits below the panels, off
+the data.
 The stage cost starts at learning step 2: step t's stage cost scores the outcome of step
 t - 1's action (hpcjax.train.trial.Record.stage_cost), so step 1 has none.
 """
@@ -36,7 +37,8 @@ BAND_MIN_SEEDS = 5
 BOOTSTRAP = 2000
 STAGE_COST_NOTE = "stage cost starts at step 2 (it scores the outcome of the previous step's action)"
 REFERENCE_STYLE = {"marker": "D", "mfc": "none", "ms": 7, "mew": 1.5}
-OVERLAP = 0.05  # relative: mean curves closer than this at every step are said to hide one another
+OVERLAP = 0.05  # relative: mean curves closer than this on HIDDEN_SHARE of the steps hide one another
+HIDDEN_SHARE = 0.6
 
 
 def palette_colour(algo: str | None, index: int) -> str:
@@ -65,8 +67,8 @@ def figure_colours(labels: list, algos: dict) -> dict:
 
 
 def _hidden_pairs(means: dict) -> list:
-    """[(label a, label b)] of runs whose mean curves (on the steps both have) lie within OVERLAP
-    of each other: drawn alike, the later would hide under the earlier."""
+    """[(label a, label b, steps within, steps)] of runs whose mean curves lie within OVERLAP of
+    each other on at least HIDDEN_SHARE of the steps both have: drawn on top, a hides b there."""
     labels, out = list(means), []
     for i, a in enumerate(labels):
         for b in labels[i + 1:]:
@@ -74,8 +76,9 @@ def _hidden_pairs(means: dict) -> list:
             n = min(len(x), len(y))
             x, y = x[:n], y[:n]
             ok = np.isfinite(x) & np.isfinite(y) & (np.abs(x) + np.abs(y) > 0)
-            if ok.any() and np.all(np.abs(x[ok] - y[ok]) <= OVERLAP * np.maximum(np.abs(x[ok]), np.abs(y[ok]))):
-                out.append((a, b))
+            close = np.abs(x[ok] - y[ok]) <= OVERLAP * np.maximum(np.abs(x[ok]), np.abs(y[ok]))
+            if ok.any() and close.mean() >= HIDDEN_SHARE:
+                out.append((a, b, int(close.sum()), int(ok.sum())))
     return out
 
 
@@ -199,7 +202,7 @@ def draw_curves(axes, runs: dict, prefix: str = "train", paper: dict | None = No
                     drawn[k].append(row)
                 info["per_seed"] = True
     for ax, k in zip(axes, CURVES):
-        info["hidden"] += [(a, b, k) for a, b in _hidden_pairs(means[k])]
+        info["hidden"] += [(a, b, k, close, n) for a, b, close, n in _hidden_pairs(means[k])]
         ax.set_title(TITLES[k] + (" (from step 2)" if k == "stage_cost" else ""), fontsize=10)
         ax.set_xlabel(STEP_LABELS.get(prefix, "step"))
         ax.set_ylabel(YLABELS[k], fontsize=9)
@@ -243,11 +246,10 @@ def caption(info: dict) -> str:
     if info["bands"]:
         parts.append("band: 95 % bootstrap interval of the mean over seeds")
     pairs = {}
-    for a, b, k in info.get("hidden", []):
-        pairs.setdefault((a, b), []).append(TITLES[k])
+    for a, b, k, close, n in info.get("hidden", []):
+        pairs.setdefault((a, b), []).append(f"{TITLES[k]} ({close} of {n} steps)")
     for (a, b), panels in pairs.items():
-        parts.append(f"{b} lies under {a} in {', '.join(panels)} (means within {OVERLAP:.0%} at every step; "
-                     f"{a} drawn on top)")
+        parts.append(f"{b} lies under {a} (drawn on top; means within {OVERLAP:.0%}) in {', '.join(panels)}")
     parts.append(STAGE_COST_NOTE)
     return ";\n".join(parts)
 

@@ -187,7 +187,7 @@ def figure_knee_profiles(path, traces, gaits, labels, title: str) -> None:
         if complete:
             ax.set_xlim(0, 100)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="upper right")
+        ax.legend(fontsize=8, loc="center left")  # the knee curves pass the corners
     axes[0][0].set_ylabel("knee angle (deg, flexion negative)")
     fig.suptitle(title, fontsize=9)
     save_figure(fig, path, dpi=110)

@@ -4,7 +4,8 @@ them, the store appends them to metrics.csv), and the curves so far of an unfini
 metrics.csv is tidy: group, chunk, step, metric, mean, ci_low, ci_high, n. Per chunk, over the
 trials of the group (a sweep's: process 0's):
 - stage_cost, peak_error, symmetry: each trial's mean over the chunk's steps with a valid gait
-  (definitions of hpcjax.report.metrics.step_curves), then mean and 95 % t CI over trials;
+  (definitions of hpcjax.report.metrics.step_curves), then mean and 95 % t CI over trials
+  (within the metric's range; none from fewer than 3 trials);
 - converged: the fraction of trials converged by the chunk's last step, Clopper-Pearson 95 %;
 - valid: the fraction of the chunk's evaluations with a usable gait, Clopper-Pearson 95 %;
 - safety_resets: steps with any safety reset per trial in the chunk, mean and 95 % t CI.
@@ -35,10 +36,11 @@ def _none_nan(x):
     return float("nan") if x is None else x
 
 
-def _over_trials(values) -> dict:
-    """A metric over trials; NaN (not None) where no trial has a value, e.g. a chunk in which
-    every evaluation was invalid."""
-    d = metrics.describe(values)
+def _over_trials(values, name: str) -> dict:
+    """A metric over trials, its CI within the metric's range (metrics.RANGES); NaN (not None)
+    where no trial has a value, e.g. a chunk in which every evaluation was invalid, and for the
+    CI from fewer than metrics.MIN_CI_N trials."""
+    d = metrics.describe(values, metrics.RANGES[name])
     lo, hi = d["ci95"] if d["ci95"] is not None else (None, None)
     return {"mean": _none_nan(d["mean"]), "ci_low": _none_nan(lo), "ci_high": _none_nan(hi), "n": d["n"]}
 
@@ -54,10 +56,11 @@ def chunk_metrics(rec: dict, converged_at) -> dict:
     """rec: one chunk's records as train_<field> arrays (B, chunk, ...); converged_at (B,) the
     trials' state after the chunk (-1: not converged). -> {metric: {mean, ci_low, ci_high, n}}."""
     curves = metrics.step_curves(rec, "train")
-    out = {k: _over_trials(metrics._nanmean(curves[k], -1)) for k in CURVES}
+    out = {k: _over_trials(metrics._nanmean(curves[k], -1), k) for k in CURVES}
     out["converged"] = _fraction(np.asarray(converged_at) >= 0)
     out["valid"] = _fraction(np.asarray(rec["train_valid"], bool))
-    out["safety_resets"] = _over_trials(np.asarray(rec["train_reset"]).any(axis=-1).sum(axis=1).astype(np.float64))
+    out["safety_resets"] = _over_trials(np.asarray(rec["train_reset"]).any(axis=-1).sum(axis=1).astype(np.float64),
+                                        "safety_resets")
     return out
 
 
