@@ -130,8 +130,11 @@ def _unique_names(folders) -> list[str]:
 
 def report_folder(runs) -> Path:
     """Where `hpcjax report` writes without --out: beside the first run folder, never inside
-    one (a run folder is written only by its own run): runs/demo -> runs/demo_report."""
+    one (a run folder is written only by its own run): runs/demo -> runs/demo_report; a study
+    of a reproduction, beside the reproduction (runs/repro/level_cmarl -> runs/repro_report)."""
     first = Path(os.path.abspath(runs[0]))
+    if (first.parent / "protocol.json").is_file():
+        first = first.parent
     return first.with_name(first.name + "_report")
 
 

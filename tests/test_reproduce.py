@@ -223,6 +223,21 @@ def test_success_names_agree_in_every_output(done, tmp_path, capsys):
             assert f"{word} {d['k']} of {d['n']} ({d['mean']:.2f}, 95 % CI [{d['ci95'][0]:.2f}, " in line  # console
 
 
+def test_report_of_a_study_writes_beside_the_reproduction(done, capsys):
+    """Without --out, `hpcjax report` of a study writes beside the reproduction (DIR_report),
+    and the reproduction's folder, which only `reproduce` writes, is unchanged."""
+    import hashlib
+
+    from hpcjax import cli
+
+    _, out, _ = done
+    listing = lambda: {p.relative_to(out): hashlib.sha256(p.read_bytes()).hexdigest() for p in out.rglob("*") if p.is_file()}
+    before = listing()
+    assert cli.main(["report", str(out / "level_cmarl")]) == 0
+    assert (out.with_name(out.name + "_report") / "learning_curves.png").stat().st_size > 20_000
+    assert listing() == before
+
+
 def test_rerun_skips_finished_and_resumes_unfinished(done):
     proto, out, _ = done
     keep = {s: (out / s / "records.npz").read_bytes() for s in ("level_cmarl", "ramp_cmarl")}

@@ -50,8 +50,9 @@ MIN_CI_N = 3  # no t interval from fewer values (cells say "no interval")
 
 
 def criteria(split: str) -> tuple:
-    """The criteria of a split's summary: CRITERIA and the split's outcome."""
-    return CRITERIA + (OUTCOME[split],)
+    """The criteria a split is read by: CRITERIA (convergence steps only in training: the
+    evaluation pass and the kept-impedance check never stop early) and the split's outcome."""
+    return (CRITERIA if split == "train" else CRITERIA[:3]) + (OUTCOME[split],)
 
 
 def _nanmean(a, axis):
