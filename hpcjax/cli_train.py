@@ -181,8 +181,11 @@ def _unique_names(folders) -> list[str]:
 
 def report_folder(runs) -> Path:
     """Where `hpcjax report` writes without --out: beside the first run folder, never inside
-    one (a run folder is written only by its own run): runs/demo -> runs/demo_report."""
+    one (a run folder is written only by its own run): runs/demo -> runs/demo_report; a study
+    of a reproduction, beside the reproduction (runs/repro/level_cmarl -> runs/repro_report)."""
     first = Path(os.path.abspath(runs[0]))
+    if (first.parent / "protocol.json").is_file():
+        first = first.parent
     return first.with_name(first.name + "_report")
 
 
@@ -236,7 +239,7 @@ def _report(args) -> int:
         print("\nwrote " + ", ".join(map(str, written)))
         return 0
     print("Training: stage cost, peak error and symmetry over each trial's final 10 active learning steps; "
-          "converged: every phase in the band in >= 7 of 10 learning steps\n")
+          "converged: every phase in the band in conv_min of conv_window learning steps (by default 7 of 10)\n")
     print(report_table(runs, "train"))
     if any("eval" in s for summ, _ in runs.values() for s in summ.values()):
         print("\nEvaluation pass (learned policy, no learning, no noise); success: every phase in the band in >= 7 "
