@@ -27,21 +27,26 @@ def enable_x64() -> None:
 
 
 def default_cache_dir() -> str:
-    """HPCJAX_CACHE_DIR, else ~/.cache/hpcjax/jax."""
-    return _os.environ.get("HPCJAX_CACHE_DIR", _os.path.join(_os.path.expanduser("~"), ".cache", "hpcjax", "jax"))
+    """The persistent compilation cache's folder: JAX's own JAX_COMPILATION_CACHE_DIR when the
+    user set it, else HPCJAX_CACHE_DIR, else ~/.cache/hpcjax/jax."""
+    return (_os.environ.get("JAX_COMPILATION_CACHE_DIR") or _os.environ.get("HPCJAX_CACHE_DIR")
+            or _os.path.join(_os.path.expanduser("~"), ".cache", "hpcjax", "jax"))
 
 
 def configure(x64: bool = True, cache: bool | str = True) -> None:
     """The process-wide JAX settings hpcjax runs under: float64 (x64) and the persistent
     compilation cache in `cache` (a folder; True: default_cache_dir(); off when False or
-    when HPCJAX_NO_CACHE is set). Idempotent; every command calls it first."""
+    when HPCJAX_NO_CACHE is set). JAX's own settings the user made win: the cache folder of
+    JAX_COMPILATION_CACHE_DIR, the threshold of JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS.
+    Idempotent; every command calls it first."""
     import jax
 
     if x64:
         enable_x64()
     if cache and not _os.environ.get("HPCJAX_NO_CACHE"):
         jax.config.update("jax_compilation_cache_dir", cache if isinstance(cache, str) else default_cache_dir())
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+        if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in _os.environ:
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 HOST_DEVICES_FLAG = "--xla_force_host_platform_device_count"
@@ -52,8 +57,9 @@ def use_host_devices(n: int | None = None) -> int:
     so that the trial axis is sharded over the cores, one program per core: on the 2-core
     development machine the learning loop runs about 1.7x faster than on one device that XLA
     parallelises by itself (README, Learning throughput). It only works before JAX creates its
-    CPU backend, and a device count already in XLA_FLAGS wins. The `hpcjax` command calls it
-    first; a library user may too. Returns the count it set, 0 when it left XLA_FLAGS alone."""
+    CPU backend. The user's XLA_FLAGS are kept (the flag is appended to them) and a device count
+    already in them wins; JAX_PLATFORMS is never touched. The `hpcjax` command calls it first;
+    a library user may too. Returns the count it set, 0 when it left XLA_FLAGS alone."""
     flags = _os.environ.get("XLA_FLAGS", "")
     if HOST_DEVICES_FLAG in flags:
         return 0

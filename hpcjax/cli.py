@@ -134,13 +134,69 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+class _Commands(argparse._SubParsersAction):
+    """The sub-commands, each listed (name and one-line help) at once but given its flags only
+    when it is chosen: the flags' help and choices come from the modules that use JAX (learners,
+    tasks, protocols), which `hpcjax --help`, `--version` and the other commands do not need.
+    JAX is configured (hpcjax.configure) before a command's flags are added."""
+
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        self._fill = {}  # command not yet given its flags -> the add_commands that adds them
+
+    def declare(self, commands: dict, add_commands) -> None:
+        """List `commands` ({name: help}); add_commands(self) adds their flags when one is chosen."""
+        for name, text in commands.items():
+            self._fill[name] = add_commands
+            super().add_parser(name, help=text)
+
+    def add_parser(self, name, **kw):
+        """Inside add_commands: the declared parser of `name`, given its formatter and description."""
+        if name not in self._fill:
+            return super().add_parser(name, **kw)
+        parser = self._name_parser_map[name]
+        kw.pop("help", None)  # the declared one
+        for key, value in kw.items():
+            setattr(parser, key, value)
+        return parser
+
+    def fill(self, name: str) -> argparse.ArgumentParser:
+        """The parser of command `name` with its flags (and those of its module's other commands)."""
+        add = self._fill.get(name)
+        if add is not None:
+            import hpcjax
+
+            hpcjax.configure()  # float64 and the compilation cache before the command's modules import
+            add(self)
+            for other in [n for n, a in self._fill.items() if a is add]:
+                del self._fill[other]
+        return self._name_parser_map[name]
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        if values and values[0] in self._fill:
+            self.fill(values[0])
+        super().__call__(parser, namespace, values, option_string)
+
+
+# the commands of this module, {name: help}; cli_train, cli_reproduce and cli_sweep hold theirs
+COMMANDS = {"simulate": "one 2.2 s evaluation of an impedance"}
+
+
 def build_parser() -> argparse.ArgumentParser:
+    """The `hpcjax` parser; building it imports no JAX (see _Commands)."""
+    from hpcjax import cli_reproduce, cli_sweep, cli_train
+
     p = _Parser(prog="hpcjax", description=__doc__)
     p.add_argument("--version", action=_Version, help="print the versions of hpcjax and the packages it runs on, and exit")
-    sub = p.add_subparsers(dest="command", required=True)
+    sub = p.add_subparsers(dest="command", required=True, action=_Commands)
+    for module, add in ((sys.modules[__name__], _add_simulate), (cli_train, cli_train.add_commands),
+                        (cli_reproduce, cli_reproduce.add_commands), (cli_sweep, cli_sweep.add_commands)):
+        sub.declare(module.COMMANDS, add)
+    return p
 
-    s = sub.add_parser("simulate", help="one 2.2 s evaluation of an impedance",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+
+def _add_simulate(sub) -> None:
+    s = sub.add_parser("simulate", help=COMMANDS["simulate"], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     s.add_argument("--impedance", default="target", help="'target', 'intact' (the task's intact knee: both knees alike), "
                    "12 comma-separated numbers, or a CSV file (with --row)")
     s.add_argument("--row", type=int, default=None, help="row of the impedance CSV (default 0)")
@@ -162,12 +218,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="physics step: linearly implicit trapezoid (2nd order) or engine v1's Euler (1st order, use --substeps 2)")
     s.add_argument("--backend", default="analytic", choices=["analytic", "mjx"], help="rigid-body terms: closed form or MJX")
     s.set_defaults(run=_simulate)
-
-    from hpcjax import cli_reproduce, cli_sweep, cli_train
-
-    for module in (cli_train, cli_reproduce, cli_sweep):
-        module.add_commands(sub)
-    return p
 
 
 # options whose value may begin with "-" (a negative first impedance number, a negative human
@@ -241,7 +291,8 @@ def main(argv=None) -> int:
     except ValueError as e:
         print(f"hpcjax: error: {e}", file=sys.stderr, flush=True)
         return 2
-    hpcjax.configure()  # float64 and the compilation cache before any config exists (`import hpcjax` sets neither)
+    # parsing imports JAX only for the chosen command, and configures it first (_Commands.fill):
+    # `hpcjax --help` and `--version` start no JAX
     argv = _join_signed(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     try:

@@ -18,6 +18,8 @@ from pathlib import Path
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 FULL, QUICK = "reproduce.toml", "reproduce_quick.toml"
+# the commands of this module, {name: help}: `hpcjax --help` lists them without importing JAX
+COMMANDS = {"reproduce": "the paper's studies end to end: Table 1 and Figures 2-5"}
 
 
 def write_report(spec, out: Path) -> tuple[str, list[Path]]:
@@ -156,7 +158,7 @@ def add_commands(sub) -> None:
 
     from hpcjax.cli_train import add_config_args
 
-    r = sub.add_parser("reproduce", help="the paper's studies end to end: Table 1 and Figures 2-5",
+    r = sub.add_parser("reproduce", help=COMMANDS["reproduce"],
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     r.add_argument("--quick", action="store_true", help=f"the small protocol (experiments/{QUICK}) instead of {FULL}")
     add_config_args(r, "a protocol TOML (default: experiments/reproduce[_quick].toml); its [trials].config "

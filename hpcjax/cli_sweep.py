@@ -5,10 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
+# the commands of this module, {name: help}: `hpcjax --help` lists them without importing JAX
+COMMANDS = {"sweep": "a grid of trials (algorithms x tasks x seeds x impedances x hyper-parameters)"}
 
 
 def _sweep(args) -> int:
+    import numpy as np
+
     from hpcjax.scale import distributed
 
     info = distributed.resolve(args.coordinator, args.num_processes, args.process_id)
@@ -50,13 +53,15 @@ def _sweep(args) -> int:
     for gid, g in summ["groups"].items():
         t = g["timing"].get("0") or {}
         c = t.get("compiled", {}).get("chunk")
-        rate = t.get("evaluations_per_s")
+        rates = [t.get(k) for k in ("learning_steps_per_s", "learning_steps_per_s_with_compile")]
         success = ", ".join(format(p["train"]["success_rate"]["mean"], ".2f") for p in g["points"])
         line = f"{gid}: {summ['trials_per_group']} trials, success by point {success}"
         if c:
             line += f"; chunk compile {c['compile_s']:.1f} s{' (from the cache)' if c['from_cache'] else ''}"
-        if rate:
-            line += f"; ~{rate * lay['processes']:.0f} evaluations/s"
+        if rates[0]:
+            from hpcjax.run import engine
+
+            line += f"; ~{engine.walk_rates(*(r and r * lay['processes'] for r in rates))} (process 0's times the processes)"
         print(line)
     print(f"{spec.name}: {len(groups)} group(s) x {summ['trials_per_group']} trials on {lay['processes']} process(es), "
           f"{lay['devices']} device(s); wrote {out / 'results.csv'}")
@@ -66,7 +71,7 @@ def _sweep(args) -> int:
 def add_commands(sub) -> None:
     import argparse
 
-    s = sub.add_parser("sweep", help="a grid of trials (algorithms x tasks x seeds x impedances x hyper-parameters)",
+    s = sub.add_parser("sweep", help=COMMANDS["sweep"],
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     s.add_argument("--config", required=True, help="the sweep's TOML file (see experiments/sweep_example.toml)")
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

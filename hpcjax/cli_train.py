@@ -14,6 +14,16 @@ SIM_FLAGS = {
 }
 
 
+# the commands of this module, {name: help}: `hpcjax --help` lists them without importing JAX
+COMMANDS = {
+    "train": "train trials of seeds x initial impedances",
+    "pretrain-human": "pre-train the physical human of --set human=authors (writes the weights)",
+    "identify-ramp": "identify the ramp's intact knee impedance and hips with CMA-ES "
+                     "(writes models/ramp_intact.json, which the task 'ramp' reads)",
+    "report": "metrics table and learning curves of finished runs",
+}
+
+
 def add_sim_args(p) -> None:
     """--backend and --integrator: overrides of the config file's sim.backend, sim.integrator."""
     for flag, (key, metavar, text) in SIM_FLAGS.items():
@@ -196,7 +206,7 @@ def add_commands(sub) -> None:
     from hpcjax.sim import tasks
     from hpcjax.train import protocol
 
-    t = sub.add_parser("train", help="train trials of seeds x initial impedances",
+    t = sub.add_parser("train", help=COMMANDS["train"],
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     t.add_argument("--algo", default="cmarl", help=f"learner: {', '.join(sorted(registry.ALGORITHMS))}")
     t.add_argument("--task", default="level", help=f"walking task: {', '.join(tasks.TASKS)}")
@@ -222,14 +232,13 @@ def add_commands(sub) -> None:
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(run=_train)
 
-    h = sub.add_parser("pretrain-human", help="pre-train the physical human of --set human=authors (writes the weights)",
+    h = sub.add_parser("pretrain-human", help=COMMANDS["pretrain-human"],
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     h.add_argument("--out", default="models/human_authors.npz",
                    help="weights file to write (an assessment JSON is written beside it)")
     h.set_defaults(run=_pretrain_human)
 
-    i = sub.add_parser("identify-ramp", help="identify the ramp's intact knee impedance and hips with CMA-ES "
-                       "(writes models/ramp_intact.json, which the task 'ramp' reads)",
+    i = sub.add_parser("identify-ramp", help=COMMANDS["identify-ramp"],
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     i.add_argument("--out", default="models/ramp_intact.json", help="file to write")
     i.add_argument("--generations", type=int, default=150, help="CMA-ES generations")
@@ -239,7 +248,7 @@ def add_commands(sub) -> None:
                    "bounds (the task ramp_learnable: --out models/ramp_intact_learnable.json)")
     i.set_defaults(run=_identify_ramp)
 
-    r = sub.add_parser("report", help="metrics table and learning curves of finished runs",
+    r = sub.add_parser("report", help=COMMANDS["report"],
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     r.add_argument("runs", nargs="+", help="run or sweep folders")
     r.add_argument("--out", default=None, help="folder for the PNGs (default: the first run)")

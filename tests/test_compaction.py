@@ -66,8 +66,52 @@ def off():
 
 
 @pytest.fixture(scope="module")
-def on():
-    return _train(True)
+def on_run():
+    """The compacted run and its progress events (walks, metrics)."""
+    events = []
+    return _train(True, progress_fn=lambda walks, m: events.append((walks, m))), events
+
+
+@pytest.fixture(scope="module")
+def on(on_run):
+    return on_run[0]
+
+
+def test_progress_says_what_compiles_and_counts_walks(on_run):
+    """Before each program compiles the hook hears its name (the bar says "compiling chunk"
+    while it waits); it counts walks (a learning or evaluation step of one trial) and gives the
+    walk rate without and with compile time; the bar labels both and shows no tqdm rate."""
+    import io
+
+    r, events = on_run
+    compiling = [(w, m["compiling"]) for w, m in events if "compiling" in m]
+    assert events[0] == (0, {"compiling": "chunk"}) and all(w == 0 for w, _ in compiling)
+    assert sorted(name for _, name in compiling) == sorted(r.timing["compiled"])  # each announced, once
+    chunks = [(w, m) for w, m in events if "chunk" in m]
+    evaluation = [(w, m) for w, m in events if m.get("evaluation")]
+    assert [m["chunk"] for _, m in chunks] == [1, 2, 3, 4] and sum(w for w, _ in chunks) == 20 * 4
+    assert [w for w, _ in evaluation] == [3 * 4]
+    for _, m in chunks:
+        assert 0 < m["walks_per_s_with_compile"] <= m["walks_per_s"]
+    t = r.timing
+    assert 0 < t["learning_steps_per_s_with_compile"] <= t["learning_steps_per_s"]
+
+    text = io.StringIO()
+    bar = engine.ProgressBar(4 * (20 + 3), label="train", file=text)
+    first_chunk = events.index(chunks[0])
+    for walks, m in events[:first_chunk]:
+        bar(walks, m)
+    waiting = text.getvalue()
+    assert "train compiling chunk" in waiting and "0/92 walks" in waiting
+    for walks, m in events[first_chunk:]:
+        bar(walks, m)
+    bar.close()
+    last = text.getvalue().split("\r")[-1]
+    assert last.startswith("train: 100%") and "92/92 walks" in last and "evaluation pass" in last, last
+    rate = chunks[-1][1]
+    assert engine.walk_rates(rate["walks_per_s"], rate["walks_per_s_with_compile"]) in text.getvalue()
+    assert "(run only), " in text.getvalue() and " with compiling" in text.getvalue()
+    assert "walk/s" not in text.getvalue() and "eval/s" not in text.getvalue()  # no tqdm rate
 
 
 def test_compaction_changes_nothing_but_the_cost(on, off):

@@ -80,6 +80,68 @@ def test_version_and_module_entry_point():
     assert "simulate" in h.stdout and "train" in h.stdout
 
 
+def test_help_and_version_import_no_jax_and_host_devices_come_first():
+    """`hpcjax --help` and `--version` parse before anything imports JAX (they stay fast); a
+    command that computes splits the CPU (use_host_devices) before JAX is imported, and its
+    parsing configures float64 first."""
+    code = """if True:
+        import contextlib, io, sys
+        import hpcjax
+        from hpcjax import cli
+        out = io.StringIO()
+        with contextlib.redirect_stdout(out):
+            assert cli.main(["--help"]) == 0 and cli.main(["--version"]) == 0
+            assert cli.main(["train", "--help"]) == 0
+        assert "sweep" in out.getvalue() and "jaxlib" in out.getvalue() and "--eval-steps" in out.getvalue()
+        assert "jax" in sys.modules  # train's flags come from the JAX-using modules
+        """
+    # --help and --version alone: no JAX, no NumPy
+    light = ("import contextlib, io, sys\nfrom hpcjax import cli\nwith contextlib.redirect_stdout(io.StringIO()):\n"
+             "    assert cli.main(['--help']) == 0 and cli.main(['--version']) == 0\n"
+             "    assert cli.main(['--bogus']) == 2 and cli.main([]) == 2\n"
+             "heavy = sorted(m for m in sys.modules if m.split('.')[0] in ('jax', 'jaxlib', 'numpy', 'mujoco'))\n"
+             "assert not heavy, heavy\n")
+    subprocess.run([sys.executable, "-c", light], check=True, env=_env_without_devices())
+    subprocess.run([sys.executable, "-c", code], check=True, env=_env_without_devices())
+    order = """if True:
+        import sys
+        import hpcjax
+        from hpcjax import cli
+        seen, real = [], hpcjax.use_host_devices
+        hpcjax.use_host_devices = lambda: (seen.append("jax" in sys.modules), real())[1]
+        assert cli.main(["simulate", "--substeps", "0"]) == 2  # refused after parsing, before computing
+        import jax
+        assert seen == [False] and jax.config.jax_enable_x64
+        assert "--xla_force_host_platform_device_count=3" in __import__("os").environ["XLA_FLAGS"]
+        """
+    subprocess.run([sys.executable, "-c", order], check=True, env=_env_without_devices(HPCJAX_HOST_DEVICES="3"))
+
+
+@pytest.mark.parametrize("jax_dir", [True, False])
+def test_jax_environment_settings_of_the_user_win(tmp_path, jax_dir):
+    """JAX_COMPILATION_CACHE_DIR (else HPCJAX_CACHE_DIR) is the cache programs are written to,
+    JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS its threshold, and the user's XLA_FLAGS and
+    JAX_PLATFORMS survive use_host_devices and configure."""
+    jax_cache, hpcjax_cache = tmp_path / "jax_cache", tmp_path / "hpcjax_cache"
+    env = _env_without_devices(HPCJAX_CACHE_DIR=str(hpcjax_cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+                               XLA_FLAGS="--xla_cpu_multi_thread_eigen=false", JAX_PLATFORMS="cpu")
+    env.pop("HPCJAX_NO_CACHE", None)
+    if jax_dir:
+        env["JAX_COMPILATION_CACHE_DIR"] = str(jax_cache)
+    code = ("import hpcjax, json, os; hpcjax.use_host_devices(2); hpcjax.configure(); import jax\n"
+            "jax.jit(lambda x: x * 2.0 + 1.0)(jax.numpy.arange(3.0)).block_until_ready()\n"
+            "print(json.dumps({'dir': jax.config.jax_compilation_cache_dir, 'devices': jax.local_device_count(),"
+            " 'min_s': jax.config.jax_persistent_cache_min_compile_time_secs, 'backend': jax.default_backend(),"
+            " 'XLA_FLAGS': os.environ['XLA_FLAGS'], 'JAX_PLATFORMS': os.environ['JAX_PLATFORMS']}))")
+    got = json.loads(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                    check=True).stdout)
+    used, unused = (jax_cache, hpcjax_cache) if jax_dir else (hpcjax_cache, jax_cache)
+    assert got["dir"] == str(used) and got["min_s"] == 0
+    assert any(used.iterdir()) and not unused.exists()  # the program was written to the user's folder
+    assert got["XLA_FLAGS"] == "--xla_cpu_multi_thread_eigen=false --xla_force_host_platform_device_count=2"
+    assert got["devices"] == 2 and got["JAX_PLATFORMS"] == "cpu" and got["backend"] == "cpu"
+
+
 def test_mjx_import_prints_no_warp_noise():
     code = "import hpcjax.sim.mjx_terms"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

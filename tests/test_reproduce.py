@@ -147,7 +147,7 @@ def test_figures_and_timing(done):
     assert set(info["studies"]) == {f"level_{a}" for a in ALGOS} | {"ramp_cmarl"}
     assert info["total_s"] > 0 and all(s["wall_s"] > 0 and not s["skipped"] for s in info["studies"].values())
     assert sorted(info["files"]) == sorted(["table1.md", "table1.csv", *names, "gait_before_after.gif"])
-    assert "wall time" in r.stdout and r.stdout.count("learning steps/s") == len(ALGOS) + 1
+    assert "wall time" in r.stdout and r.stdout.count("(run only), ") == len(ALGOS) + 1
     for study in info["studies"]:
         d = out / study
         assert (d / "records.npz").is_file() and (d / "summary.json").is_file() and (d / "checkpoints").is_dir()

@@ -148,8 +148,9 @@ def _execute(spec, out, st, todo, mesh, layout, *, resume, progress, log):
         if summ is not None:
             outcome["groups"][g.id] = summ
             t = summ[g.algo]["train"]
+            rates = engine.walk_rates(res.timing["learning_steps_per_s"], res.timing["learning_steps_per_s_with_compile"])
             log(f"{g.algo} on {g.task}: {t['trials']} trials, success {t['success_rate']['mean']:.2f}, wall "
-                f"{res.timing['wall_s']:.1f} s ({res.timing['learning_steps_per_s'] or 0:.0f} learning steps/s); "
+                f"{res.timing['wall_s']:.1f} s ({rates}); "
                 f"wrote {st.folder(g)}", flush=True)
     if bar is not None:
         bar.close()

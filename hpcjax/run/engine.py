@@ -110,12 +110,15 @@ class Programs:
             donate_argnums=0, out_shardings=s)
         self.compiled = {}
         self.compile_info = {}
+        self.on_compile = None  # called with a program's name before it compiles (the progress bar says so)
 
     def get(self, name: str, *args, size: int | None = None):
         """The compiled program `name` for args (compiled once; `size` names a batch size of
         the ladder, compaction's smaller walking batches: "chunk[8]")."""
         key = name if size is None else f"{name}[{size}]"
         if key not in self.compiled:
+            if self.on_compile is not None:
+                self.on_compile(key)
             self.compiled[key], self.compile_info[key] = _compile(getattr(self, name), *args)
         return self.compiled[key]
 
@@ -239,9 +242,11 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
               progress_fn: Callable | None = None, fingerprint_extra: dict | None = None) -> GroupResult:
     """Train a group's trials for `steps` learning steps in chunks (all processes together),
     checkpointing every `checkpoint_every` chunks into checkpoint_dir, then run the evaluation
-    pass. progress_fn(evaluations, metrics) is called after every chunk (metrics: throughput,
-    compile time, and the chunk's watchable metrics under "metrics", hpcjax.report.progress)
-    and after the evaluation pass."""
+    pass. progress_fn(walks, metrics) is called after every chunk (walks: learning steps times
+    this process's trials; metrics: the walk rates without and with compile time, compile time,
+    and the chunk's watchable metrics under "metrics", hpcjax.report.progress), after the
+    evaluation pass, and with walks 0 and metrics {"compiling": program} before a program
+    compiles (minutes cold), so that a bar can say what it waits for."""
     import jax
 
     from hpcjax.run.checkpoint import Checkpointer
@@ -251,6 +256,8 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
         raise ValueError(f"steps ({steps}) must be a multiple of the chunk length ({chunk})")
     t_begin = time.perf_counter()
     compiled_before = set(programs.compile_info)
+    # this group's hook (a program shared by several groups compiles once, in the first)
+    programs.on_compile = None if progress_fn is None else (lambda name: progress_fn(0, {"compiling": name}))
     n = len(trials)
     size = devices.padded_size(n, mesh.size)
     host = devices.pad((np.asarray(trials.keys()), trials.inits, trials.hparams), size)
@@ -281,6 +288,7 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
     off_reason = compaction_off_reason(cfg)
     ladder = compact_sizes(size, mesh.size)
     walked = 0  # lane-steps through the walking chunk (the padding of its batch included)
+    walks = 0  # learning steps times this process's real trials, this call's chunks
     compiling = lambda: sum(v["compile_s"] for v in programs.compile_info.values())
     put = None
     t_run = 0.0
@@ -301,11 +309,14 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
         jax.block_until_ready(records)
         dt = time.perf_counter() - t0 - (compiling() - c0)  # compaction's smaller batches compile in the loop
         t_run += dt
+        walks += chunk * n_local
         # the chunk's metrics (metrics.csv) before its checkpoint: a run stopped between the two
         # resumes from the checkpoint before and writes the same rows again; the other order
         # lost the rows of a chunk whose checkpoint had committed
         if progress_fn is not None:
-            progress_fn(chunk * n_local, {"evals_per_s": chunk * n_local / max(dt, 1e-9), "compile_s": compile_s,
+            progress_fn(chunk * n_local, {"walks_per_s": walks / max(t_run, 1e-9),
+                                          "walks_per_s_with_compile": walks / max(time.perf_counter() - t_begin, 1e-9),
+                                          "compile_s": compile_s,
                                           "chunk": c + 1, "step": (c + 1) * chunk, "trials": n_local,
                                           "walking_lanes": lanes,
                                           "metrics": _chunk_metrics(rec, state, n)})
@@ -313,6 +324,7 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
             ckpt.save(c + 1, {"state": state, "records": records})
     if ckpt is not None:
         ckpt.close()
+    t_learned = time.perf_counter() - t_begin  # the learning loop with its compiles, init and checkpoints
     ev, t_eval = None, 0.0
     if programs.evaluate is not None:
         evaluate = programs.get("evaluate", state, hp, task)
@@ -321,7 +333,7 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
         jax.block_until_ready(ev)
         t_eval = time.perf_counter() - t0
         if progress_fn is not None:
-            progress_fn(eval_steps * n_local, {"evals_per_s": eval_steps * n_local / max(t_eval, 1e-9),
+            progress_fn(eval_steps * n_local, {"walks_per_s": eval_steps * n_local / max(t_eval, 1e-9),
                                                "step": steps, "trials": n_local, "evaluation": True})
     rows, local = devices.local_rows({"train": records, "state": state} if ev is None
                                      else {"train": records, "state": state, **ev})
@@ -338,6 +350,8 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
         "run_s": t_run, "eval_s": t_eval, "wall_s": time.perf_counter() - t_begin,
         "evaluations_per_s": steps_run * int(sel.size) / t_run if t_run else None,
         "learning_steps_per_s": steps_run * int(sel.size) / t_run if t_run else None,
+        # the same walks over the learning loop's wall time: compiling, init and checkpoints included
+        "learning_steps_per_s_with_compile": steps_run * int(sel.size) / t_learned if steps_run else None,
         "resumed_from_step": start * chunk,
         # compaction: lane-steps (padded lanes included) that walked the 2.2 s simulation, and
         # those that did not (frozen: converged trials, replayed from their noise-free gait)
@@ -368,35 +382,57 @@ def train(cfg, algo, trials, *, chunk: int = 25, eval_steps: int = 0, walker=Non
 # ----------------------------------------------------------------------------- progress
 
 
+def walk_rates(run_only: float | None, with_compile: float | None) -> str:
+    """Walks per second (one walk: one 2.2 s evaluation of one trial, i.e. one learning step),
+    both rates labelled: the console line after a group, `sweep`'s lines and the bar say it so."""
+    fmt = lambda r: "-" if r is None else f"{r:.0f}"
+    return f"walks/s {fmt(run_only)} (run only), {fmt(with_compile)} with compiling"
+
+
 class ProgressBar:
-    """The default progress_fn: one tqdm bar over evaluations (one 2.2 s walk of one trial),
-    with evaluations/s, compile time, trials finished, and of the last chunk the fraction of
-    trials converged and the mean stage cost; tqdm gives the ETA."""
+    """The default progress_fn: one tqdm bar over walks (one 2.2 s walk of one trial: a learning
+    or evaluation step), with the walk rates without and with compile time, the compile time,
+    trials finished, and of the last chunk the fraction of trials converged and the mean stage
+    cost; tqdm gives the ETA. While a program compiles the bar says "compiling PROGRAM"."""
+
+    # no {rate_fmt}: tqdm's first rate counts a compile as one walk's time
+    FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} walks [{elapsed}<{remaining}{postfix}]"
 
     def __init__(self, total: int, done: int = 0, total_trials: int = 0, done_trials: int = 0, label: str = "train",
-                 enabled: bool = True):
+                 enabled: bool = True, file=None):
         self.bar = None
+        self.label = label
         self.total_trials, self.done_trials = total_trials, done_trials
         if enabled:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, initial=done, unit="eval", desc=label, dynamic_ncols=True)
+            # no tqdm rate: its first one counts the compile as one walk's time
+            self.bar = tqdm(total=total, initial=done, unit="walk", desc=label, dynamic_ncols=True,
+                            bar_format=self.FORMAT, file=file)
 
-    def __call__(self, evals: int, metrics: dict):
+    def __call__(self, walks: int, metrics: dict):
         if self.bar is None:
             return
-        post = {"evals/s": f"{metrics.get('evals_per_s', 0):.0f}"}
+        if "compiling" in metrics:
+            self.bar.set_description_str(f"{self.label} compiling {metrics['compiling']}", refresh=True)
+            return
+        self.bar.set_description_str(self.label, refresh=False)
+        if metrics.get("evaluation"):  # its compile is not in its walks' time
+            post = [f"evaluation pass: walks/s {metrics.get('walks_per_s', 0):.0f} (run only)"]
+        else:
+            post = [walk_rates(metrics.get("walks_per_s"), metrics.get("walks_per_s_with_compile"))]
         if metrics.get("compile_s") is not None:
-            post["compile_s"] = f"{metrics['compile_s']:.1f}"
+            post.append(f"compile {metrics['compile_s']:.1f} s")
         if self.total_trials:
-            post["trials"] = f"{self.done_trials}/{self.total_trials}"
+            post.append(f"trials {self.done_trials}/{self.total_trials}")
         m = metrics.get("metrics") or {}
         if "converged" in m:
-            post["converged"] = f"{m['converged']['mean']:.2f}"
+            post.append(f"converged {m['converged']['mean']:.2f}")
         if "stage_cost" in m and np.isfinite(m["stage_cost"]["mean"]):
-            post["cost"] = f"{m['stage_cost']['mean']:.3g}"
-        self.bar.set_postfix(post, refresh=False)
-        self.bar.update(evals)
+            post.append(f"cost {m['stage_cost']['mean']:.3g}")
+        self.bar.set_postfix_str(", ".join(post), refresh=False)
+        self.bar.update(walks)
+        self.bar.refresh()  # every chunk's rates shown (update draws only after its interval)
 
     def trials_done(self, k: int):
         self.done_trials += k
