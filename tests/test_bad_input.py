@@ -132,6 +132,7 @@ def resume_matches(out, finished):
 # ----------------------------------------------------------------------------- the three ways a run was lost
 
 
+@pytest.mark.slow  # trains: outside the quick tier
 def test_loss_1_rerun_without_resume_and_a_changed_argument(killed, finished, capsys):
     """Re-running a killed run without --resume and one changed argument rewrote config.json, so
     that neither command could resume it. Now refused with nothing written, either way."""
@@ -142,6 +143,7 @@ def test_loss_1_rerun_without_resume_and_a_changed_argument(killed, finished, ca
     resume_matches(killed, finished)
 
 
+@pytest.mark.slow  # trains: outside the quick tier
 def test_loss_2_out_is_another_folder(killed, finished, tmp_path, capsys):
     """`train --out DIR` overwrote DIR's own config.json. Now a folder that holds another run, a
     folder of something else with its own config.json, and any other non-empty folder are
@@ -161,6 +163,7 @@ def test_loss_2_out_is_another_folder(killed, finished, tmp_path, capsys):
     resume_matches(killed, finished)
 
 
+@pytest.mark.slow  # trains: outside the quick tier
 def test_loss_3_eval_steps_minus_one(killed, finished, capsys):
     """`--eval-steps -1` failed after the whole training with an XLA error and no records, and the
     run could not be resumed with any argument. Now refused first; the run resumes."""
@@ -173,6 +176,7 @@ def test_loss_3_eval_steps_minus_one(killed, finished, capsys):
 # ----------------------------------------------------------------------------- silently wrong results
 
 
+@pytest.mark.slow  # trains: outside the quick tier
 def test_resume_of_a_finished_run_compares_its_settings(finished, capsys):
     refused(capsys, with_flag(train(finished, "--resume"), "--steps", "6"), "different settings", "steps",
             folder=finished)
@@ -310,6 +314,7 @@ def test_sim_flags_of_the_learning_commands_are_checked(tmp_path, capsys, flag, 
     refused(capsys, train(out, flag, value.upper(), "--set", f"{key}={value}"), key, "given twice", folder=out)
 
 
+@pytest.mark.slow  # trains: outside the quick tier
 def test_sim_flags_override_the_config_file(tmp_path):
     """--backend mjx over a config file's sim.backend = "analytic" (as --set would), and
     --integrator euler: both reach the run's SimConfig (its config.json) and the trial runs."""
@@ -412,6 +417,7 @@ def test_unwritable_trace_csv_is_refused_before_simulating(tmp_path, capsys):
     refused(capsys, ["simulate", "--json", "--trace-csv", tmp_path], "--trace-csv", "is a folder")
 
 
+@pytest.mark.slow  # trains: outside the quick tier
 def test_an_os_error_while_writing_is_one_line(finished, tmp_path, capsys):
     """A write that fails after every check (an immutable file in a writable folder): the
     top-level handler says "cannot write PATH: reason", exit 2, no traceback."""
@@ -440,6 +446,7 @@ def test_debug_shows_the_traceback(tmp_path, capsys, monkeypatch):
 # ----------------------------------------------------------------------------- report
 
 
+@pytest.mark.slow  # trains (the finished run): outside the quick tier
 @pytest.mark.parametrize("summary, names", [
     ([1, 2], ["not a run summary", "list"]),
     ({"cmarl": {"train": {"stage_cost": {"mean": 1, "std": 0}}}}, ["lacks the metric", "peak_error"]),
@@ -454,6 +461,7 @@ def test_report_refuses_a_summary_it_cannot_read(finished, tmp_path, capsys, sum
     refused(capsys, ["report", run], run / "summary.json", *names, folder=run)
 
 
+@pytest.mark.slow  # trains: outside the quick tier
 def test_report_shows_the_diverged_count(finished, tmp_path, capsys):
     assert run_cli(["report", finished, "--out", tmp_path]) == 0
     out = capsys.readouterr().out
@@ -463,6 +471,7 @@ def test_report_shows_the_diverged_count(finished, tmp_path, capsys):
 # ----------------------------------------------------------------------------- checkpoints and Ctrl-C
 
 
+@pytest.mark.slow  # trains: outside the quick tier
 def test_corrupt_checkpoint_falls_back_with_one_warning_line(finished, tmp_path, capsys):
     """The newest checkpoint damaged: one warning line naming it (was 19-36 orbax tracebacks),
     the run resumes from the one before, bit-identical."""
@@ -490,6 +499,7 @@ def start_held(argv, sigint="default"):
     return held.start(argv, "hpcjax.run.store:append_metrics", "after", 1, sigint=sigint)
 
 
+@pytest.mark.slow  # trains: outside the quick tier
 @pytest.mark.parametrize("signals, sigint, code, last", [
     ([signal.SIGINT], "default", 130, "hpcjax train: interrupted; resume with --resume"),
     # a script's background job inherits SIGINT ignored: it stays ignored (Ctrl-C is meant for
@@ -524,6 +534,7 @@ def test_a_signal_stops_the_run_cleanly_and_it_resumes(finished, tmp_path, capsy
     assert (out / "metrics.csv").read_bytes() == (finished / "metrics.csv").read_bytes()
 
 
+@pytest.mark.slow  # trains: outside the quick tier
 def test_metrics_survive_a_stop_right_after_a_checkpoint(finished, tmp_path, capsys, monkeypatch):
     """A stop between a chunk's checkpoint and its metrics row lost the row for good (the
     resume began after that chunk). Now the row is written first: the resumed run's
@@ -548,6 +559,7 @@ def test_metrics_survive_a_stop_right_after_a_checkpoint(finished, tmp_path, cap
     assert_same_records(records(out), records(finished))
 
 
+@pytest.mark.slow  # trains: outside the quick tier
 def test_a_finished_run_keeps_no_lock_and_report_names_same_named_runs_apart(finished, tmp_path, capsys):
     """The lock is released at the end (a report or a resume of the finished run goes on), and
     `report A/run B/run` shows both runs (one was dropped: same folder name)."""
@@ -604,6 +616,7 @@ def diverging_sweep(poisoned, tmp_path_factory):
     return out
 
 
+@pytest.mark.slow  # trains: outside the quick tier
 def test_a_diverged_trial_is_reported_and_alone(diverging_sweep, tmp_path, capsys, monkeypatch):
     """The trial whose weights became NaN is marked diverged on every learning step (its
     networks re-initialised each time), counted in summary.json and results.csv, and shown by
@@ -651,6 +664,7 @@ def test_a_diverged_trial_is_reported_and_alone(diverging_sweep, tmp_path, capsy
             assert np.array_equal(rec[k][0], again[k][0], equal_nan=rec[k].dtype.kind == "f"), k
 
 
+@pytest.mark.slow  # trains: outside the quick tier
 def test_resume_of_a_finished_sweep_compares_its_settings(diverging_sweep, tmp_path, capsys):
     spec = _sweep_file(tmp_path, **dict(DIVERGE, steps=2))
     refused(capsys, ["sweep", "--config", spec, "--out", diverging_sweep, "--resume"], "different sweep", "steps",
@@ -665,6 +679,7 @@ def test_resume_of_a_finished_sweep_compares_its_settings(diverging_sweep, tmp_p
 # ----------------------------------------------------------------------------- simulate --json
 
 
+@pytest.mark.slow  # trains: outside the quick tier
 def test_invalid_gait_features_are_null_and_json_survives_a_failed_write(tmp_path, capsys, monkeypatch):
     """A collapsing knee (no stiffness or damping): the gait is invalid and every feature is null
     (was junk such as duration_frac -1273). A trace file that then fails to write does not

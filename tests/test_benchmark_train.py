@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # outside the quick tier (-m "not slow"): the benchmark script in subprocesses
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "benchmarks" / "train.py"
 METRICS = ("compile_s", "first_call_s", "best_call_s", "median_call_s", "learning_steps_per_s", "evals_per_s", "padded_batch")

@@ -8,7 +8,7 @@ import signal
 
 import pytest
 
-pytestmark = pytest.mark.slow  # the long tier: `python -m pytest -m slow`
+pytestmark = pytest.mark.slow  # outside the quick tier (-m "not slow")
 
 from test_bad_input import assert_same_records, finished, records, run_cli, train  # noqa: F401
 import held

@@ -23,6 +23,8 @@ from hpcjax.run import engine, results
 from hpcjax.run import spec as specs
 from hpcjax.scale import distributed
 
+pytestmark = pytest.mark.slow  # outside the quick tier (-m "not slow"): sweeps over devices and processes
+
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "experiments" / "quick_impedances.csv"
 PM10 = ref.ROOT / "initial_impedances_pm10.csv"

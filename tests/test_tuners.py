@@ -20,6 +20,8 @@ from hpcjax.learn.config import LearnConfig
 from hpcjax.report import metrics
 from hpcjax.train import protocol, trial
 
+pytestmark = pytest.mark.slow  # outside the quick tier (-m "not slow"): CMA-ES and random search through the runner and the CLI
+
 TUNERS = ("cmaes", "random", "coord")
 CFG = LearnConfig()
 START = jnp.asarray(np.loadtxt(ref.ROOT / "initial_impedances_pm10.csv", delimiter=",", skiprows=1)[0])
@@ -161,9 +163,7 @@ def _records(out):
         return {k: z[k] for k in z.files}
 
 
-# the slow tier (python3 -m pytest -m slow): three processes each; the kill-and-resume path
-# itself is in the quick tier for cmarl (tests/test_train_e2e.py)
-@pytest.mark.slow
+# three processes each; the kill-and-resume path is also tested for cmarl (tests/test_train_e2e.py)
 @pytest.mark.parametrize("name", TUNERS)
 def test_train_a_tuner_killed_and_resumed_is_bit_identical(name, tmp_path):
     """15 walks (CMA-ES: across a generation's end) in chunks of 3, killed after the first
@@ -203,7 +203,6 @@ def test_jacobi_eigh_matches_lapack():
         np.testing.assert_allclose(v.T @ v, np.eye(12), rtol=0, atol=1e-13)
 
 
-@pytest.mark.slow
 def test_speed_benchmark_measures_every_method_on_equal_walks(tmp_path):
     """benchmarks/tuners.py on a small case: each method makes trials x walks walks, timed."""
     import json
