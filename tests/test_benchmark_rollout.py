@@ -15,7 +15,8 @@ sys.path.insert(0, str(ROOT))
 
 from benchmarks import mujoco_peer  # noqa: E402
 
-pytestmark = pytest.mark.slow  # outside the quick tier (-m "not slow"): the benchmark scripts in subprocesses
+# outside the quick tier (-m "not slow"): the benchmark scripts in subprocesses
+pytestmark = pytest.mark.slow
 
 BATCHES = ("1", "4")
 MJX_BATCHES = ("4",)

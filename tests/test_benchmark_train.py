@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.slow  # outside the quick tier (-m "not slow"): the benchmark script in subprocesses
+# outside the quick tier (-m "not slow"): the benchmark script in subprocesses
+pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "benchmarks" / "train.py"

@@ -17,7 +17,8 @@ from hpcjax.env import human
 from hpcjax.run import engine, spec
 from hpcjax.train import human_pretrain, trial
 
-pytestmark = pytest.mark.slow  # outside the quick tier (-m "not slow"): the humans' pre-training and every arm compile long programs
+# outside the quick tier (-m "not slow"): the humans' pre-training and every arm compile long programs
+pytestmark = pytest.mark.slow
 
 DATA = Path(__file__).parent / "data"
 QUICK = str(Path(__file__).resolve().parents[1] / "experiments" / "quick_impedances.csv")

@@ -20,7 +20,8 @@ from hpcjax.learn import networks as nets
 from hpcjax.learn import registry
 import linear_standin
 
-pytestmark = pytest.mark.slow  # outside the quick tier (-m "not slow"): the baselines' walker runs; the quick tier keeps test_learn_dhdp
+# outside the quick tier (-m "not slow"): the baselines' walker runs; the quick tier keeps test_learn_dhdp
+pytestmark = pytest.mark.slow
 
 NAMES = ("coma", "maddpg")
 ROOT = Path(__file__).resolve().parents[1]

@@ -16,7 +16,8 @@ from hpcjax.report import metrics, paper
 from hpcjax.run import store
 from hpcjax.run import spec as specs
 
-pytestmark = pytest.mark.slow  # outside the quick tier (-m "not slow"): `hpcjax reproduce` end to end (five studies)
+# outside the quick tier (-m "not slow"): `hpcjax reproduce` end to end (five studies)
+pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 EXP = ROOT / "experiments"

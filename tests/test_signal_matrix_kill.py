@@ -8,7 +8,8 @@ import signal
 
 import pytest
 
-pytestmark = pytest.mark.slow  # outside the quick tier (-m "not slow")
+# outside the quick tier (-m "not slow")
+pytestmark = pytest.mark.slow
 
 from test_bad_input import assert_same_records, finished, records, run_cli, train  # noqa: F401
 import held

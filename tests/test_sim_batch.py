@@ -12,7 +12,8 @@ from hpcjax.control import fsic
 from hpcjax.env import rollout
 from hpcjax.sim import dynamics, model, tasks
 
-pytestmark = pytest.mark.slow  # outside the quick tier (-m "not slow"): large batches and the MJX backend; the quick tier keeps test_sim_fidelity
+# outside the quick tier (-m "not slow"): large batches and the MJX backend; the quick tier keeps test_sim_fidelity
+pytestmark = pytest.mark.slow
 
 
 def test_batch_of_256_compiles_once_and_matches_unbatched(walker, sim_cfg):

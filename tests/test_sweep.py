@@ -23,7 +23,8 @@ from hpcjax.run import engine, results
 from hpcjax.run import spec as specs
 from hpcjax.scale import distributed
 
-pytestmark = pytest.mark.slow  # outside the quick tier (-m "not slow"): sweeps over devices and processes
+# outside the quick tier (-m "not slow"): sweeps over devices and processes
+pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "experiments" / "quick_impedances.csv"

@@ -15,7 +15,8 @@ from hpcjax.gait import features, kinematics
 from hpcjax.sim import dynamics, tasks
 from hpcjax.sim.model import PLATFORM_TOP
 
-pytestmark = pytest.mark.slow  # outside the quick tier (-m "not slow"): every task's identification and walks
+# outside the quick tier (-m "not slow"): every task's identification and walks
+pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -12,7 +12,8 @@ import pytest
 
 import reference as ref
 
-pytestmark = pytest.mark.slow  # outside the quick tier (-m "not slow"): `hpcjax train` end to end; the quick tier keeps the trial and engine tests
+# outside the quick tier (-m "not slow"): `hpcjax train` end to end; the quick tier keeps the trial and engine tests
+pytestmark = pytest.mark.slow
 
 IMPEDANCES = str(ref.ROOT / "initial_impedances_pm10.csv")
 ARGS = ["--algo", "cmarl", "--seeds", "2", "--impedances", IMPEDANCES, "--rows", "0:2", "--steps", "60",

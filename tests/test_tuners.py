@@ -20,7 +20,8 @@ from hpcjax.learn.config import LearnConfig
 from hpcjax.report import metrics
 from hpcjax.train import protocol, trial
 
-pytestmark = pytest.mark.slow  # outside the quick tier (-m "not slow"): CMA-ES and random search through the runner and the CLI
+# outside the quick tier (-m "not slow"): CMA-ES and random search through the runner and the CLI
+pytestmark = pytest.mark.slow
 
 TUNERS = ("cmaes", "random", "coord")
 CFG = LearnConfig()

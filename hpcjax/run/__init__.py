@@ -148,7 +148,8 @@ def _execute(spec, out, st, todo, mesh, layout, *, resume, progress, log):
         if summ is not None:
             outcome["groups"][g.id] = summ
             t = summ[g.algo]["train"]
-            rates = engine.walk_rates(res.timing["learning_steps_per_s"], res.timing["learning_steps_per_s_with_compile"])
+            rates = engine.walk_rates(*(res.timing[k] for k in ("learning_steps_per_s",
+                                                                 "learning_steps_per_s_with_compile")))
             log(f"{g.algo} on {g.task}: {t['trials']} trials, success {t['success_rate']['mean']:.2f}, wall "
                 f"{res.timing['wall_s']:.1f} s ({rates}); "
                 f"wrote {st.folder(g)}", flush=True)
