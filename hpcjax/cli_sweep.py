@@ -61,8 +61,9 @@ def _sweep(args) -> int:
         if rates[0]:
             from hpcjax.run import engine
 
-            all_processes = (r and r * lay["processes"] for r in rates)  # process 0's rates times the processes
-            line += f"; ~{engine.walk_rates(*all_processes)}"
+            n = lay["processes"]
+            line += f"; {engine.walk_rates(*(r and r * n for r in rates))}" + \
+                (f" (process 0's times {n} processes)" if n > 1 else "")
         print(line)
     print(f"{spec.name}: {len(groups)} group(s) x {summ['trials_per_group']} trials on {lay['processes']} process(es), "
           f"{lay['devices']} device(s); wrote {out / 'results.csv'}")
