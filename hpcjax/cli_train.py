@@ -63,6 +63,16 @@ def field_metavar(key: str) -> str:
     return "{" + ",".join(map(str, check.values)) + "}" if isinstance(check, fields.Choice) and check.values else "VALUE"
 
 
+# the commands of this module, {name: help}: `hpcjax --help` lists them without importing JAX
+COMMANDS = {
+    "train": "train trials of seeds x initial impedances",
+    "pretrain-human": "pre-train the physical human of --set human=authors (writes the weights)",
+    "identify-ramp": "identify the ramp's intact knee impedance and hips with CMA-ES "
+                     "(writes models/ramp_intact.json, which the task 'ramp' reads)",
+    "report": "metrics table and learning curves of finished runs",
+}
+
+
 def add_sim_args(p) -> None:
     """--backend and --integrator: overrides of the config file's sim.backend, sim.integrator."""
     for flag, key in SIM_FLAGS.items():
@@ -300,7 +310,7 @@ def add_commands(sub) -> None:
     texts that need the config or the registries are made when help is printed)."""
     from hpcjax.run.checks import DEFAULT_CHUNK, DEFAULT_EVAL_STEPS
 
-    t = sub.add_parser("train", help="train trials of seeds x initial impedances", formatter_class=Help)
+    t = sub.add_parser("train", help=COMMANDS["train"], formatter_class=Help)
     lazy(t.add_argument("--algo", default="cmarl", help="learner: {}"), _algorithms)
     lazy(t.add_argument("--task", default="level", help="walking task: {}"), _tasks)
     t.add_argument("--seeds", type=int, default=4, help="number of seeds")
@@ -327,15 +337,12 @@ def add_commands(sub) -> None:
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(run=_train)
 
-    h = sub.add_parser("pretrain-human", help="pre-train the physical human of --set human=authors (writes the weights)",
-                       formatter_class=Help)
+    h = sub.add_parser("pretrain-human", help=COMMANDS["pretrain-human"], formatter_class=Help)
     h.add_argument("--out", default="models/human_authors.npz",
                    help="weights file to write (an assessment JSON is written beside it)")
     h.set_defaults(run=_pretrain_human)
 
-    i = sub.add_parser("identify-ramp", help="identify the ramp's intact knee impedance and hips with CMA-ES "
-                       "(writes models/ramp_intact.json, which the task 'ramp' reads)",
-                       formatter_class=Help)
+    i = sub.add_parser("identify-ramp", help=COMMANDS["identify-ramp"], formatter_class=Help)
     i.add_argument("--out", default="models/ramp_intact.json", help="file to write")
     i.add_argument("--generations", type=int, default=150, help="CMA-ES generations")
     i.add_argument("--population", type=int, default=24, help="candidates per generation")
@@ -344,8 +351,7 @@ def add_commands(sub) -> None:
                    "bounds (the task ramp_learnable: --out models/ramp_intact_learnable.json)")
     i.set_defaults(run=_identify_ramp)
 
-    r = sub.add_parser("report", help="metrics table and learning curves of finished runs",
-                       formatter_class=Help)
+    r = sub.add_parser("report", help=COMMANDS["report"], formatter_class=Help)
     r.add_argument("runs", nargs="+", help="run or sweep folders")
     r.add_argument("--out", default=None, help="folder for the PNGs (default: beside the first run, RUN_report; "
                    "never inside a run folder)")

@@ -24,6 +24,9 @@ from hpcjax.run import configs
 from hpcjax.run import spec as specs
 from hpcjax.scale import distributed
 
+# outside the quick tier (-m "not slow"): sweeps over devices and processes
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "experiments" / "quick_impedances.csv"
 PM10 = ref.ROOT / "initial_impedances_pm10.csv"

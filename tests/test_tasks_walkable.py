@@ -15,6 +15,9 @@ from hpcjax.gait import features, kinematics
 from hpcjax.sim import dynamics, tasks
 from hpcjax.sim.model import PLATFORM_TOP
 
+# outside the quick tier (-m "not slow"): every task's identification and walks
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

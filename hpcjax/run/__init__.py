@@ -170,8 +170,10 @@ def _execute(spec, out, st, todo, mesh, layout, *, resume, progress, log, tables
         outcome["timing"][g.id] = {**res.timing, "group_wall_s": time.perf_counter() - t_group}
         if summ is not None:
             outcome["groups"][g.id] = summ
-            log(f"{summary_line(g.algo, summ[g.algo])}; wall {res.timing['wall_s']:.1f} s "
-                f"({res.timing['learning_steps_per_s'] or 0:.0f} learning steps/s); wrote {st.folder(g)}", flush=True)
+            rates = engine.walk_rates(*(res.timing[k] for k in ("learning_steps_per_s",
+                                                                 "learning_steps_per_s_with_compile")))
+            log(f"{summary_line(g.algo, summ[g.algo])}; wall {res.timing['wall_s']:.1f} s ({rates}); "
+                f"wrote {st.folder(g)}", flush=True)
     if bar is not None:
         bar.close()
     if not sweep:
