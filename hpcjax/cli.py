@@ -216,7 +216,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_simulate(sub) -> None:
-    s = sub.add_parser("simulate", help=COMMANDS["simulate"], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    from hpcjax.cli_train import Help
+
+    s = sub.add_parser("simulate", help=COMMANDS["simulate"], formatter_class=Help)
     s.add_argument("--impedance", default="target", help="'target', 'intact' (the task's intact knee: both knees alike), "
                    "12 comma-separated numbers, or a CSV file (with --row)")
     s.add_argument("--row", type=int, default=None, help="row of the impedance CSV (default 0)")

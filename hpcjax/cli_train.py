@@ -158,7 +158,8 @@ def report_table(runs: dict, prefix: str = "train") -> str:
     """`hpcjax report`'s table of one split: every criterion as Table 1 writes it (paper.cell:
     mean ± std [95 % CI] (n, and why trials lack a value), and the split's outcome under its own
     name as k of n, the rate [Clopper-Pearson 95 % CI])."""
-    from hpcjax.report import metrics, paper
+    from hpcjax.run import metrics
+    from hpcjax.report import paper
 
     crits = metrics.criteria(prefix)
     head = ("| run | algo | task | trials (seeds) | " + " | ".join(paper.CRITERION_NAMES[c] for c in crits)
@@ -229,13 +230,14 @@ def _report(args) -> int:
     folders = [(d, names[i]) for i, (d, _) in enumerate(folders)]
     for d, label in folders:  # a sweep folder gives one run per group and hyper-parameter point
         if not (d / "summary.json").exists() and (d / "metrics.csv").is_file():  # still running (or killed)
-            from hpcjax.report import progress
+            from hpcjax.report import curves
+            from hpcjax.run import progress
 
             clash = sum(f.name == d.name for f, _ in folders) > 1  # two unfinished runs named alike: both kept
             png = out / f"progress_{label.replace('/', '_') if clash else d.name}.png"
             last = max(r["step"] for r in progress.read(d / "metrics.csv"))
-            written.append(progress.plot(d / "metrics.csv", png,
-                                         f"{d.name}, unfinished: metrics of each finished chunk up to step {last}"))
+            written.append(curves.plot_progress(d / "metrics.csv", png,
+                                                 f"{d.name}, unfinished: metrics of each finished chunk up to step {last}"))
             print(f"{d}: unfinished run, metrics of its chunks up to learning step {last} (metrics.csv)")
             continue
         if not (d / "summary.json").exists() and not (d / "sweep.json").exists():
@@ -333,7 +335,7 @@ def add_commands(sub) -> None:
                         f"(default: {DEFAULT_EVAL_STEPS}, or --steps if fewer)")
     t.add_argument("--keep-walks", type=int, default=0,
                    help="kept-impedance check after training: walks at the impedance the trial keeps, with sensor "
-                        "noise (success: every phase in the band in >= 70 %% of them); 0: none")
+                        "noise (kept success: every phase in the band in >= 70 %% of them); 0: none")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(run=_train)
 

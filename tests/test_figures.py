@@ -4,7 +4,8 @@ with the paper's values marked; one Clopper-Pearson interval for success rates."
 import numpy as np
 import pytest
 
-from hpcjax.report import curves, figures, metrics, paper
+from hpcjax.run import metrics
+from hpcjax.report import curves, figures, paper
 
 
 def _records(n_seeds, rows=2, steps=12, seed=0):

@@ -125,3 +125,24 @@ def test_the_config_and_trial_layers_import_nothing_above_them():
     for m, deps in g.items():
         if m.startswith("hpcjax.train"):
             assert not [d for d in deps if d.startswith(above)], (m, deps)
+
+
+# The layers bottom to top (ARCHITECTURE.md): a package imports only the ones before it. The
+# root package (`hpcjax.load`, `configure`) is the facade over all of them.
+LAYERS = ("fields", "control", "io", "provenance", "sim", "gait", "env", "learn", "train", "scale", "run",
+          "report", "cli_train", "cli_sweep", "cli_reproduce", "cli", "__main__")
+
+
+def test_imports_point_down_the_layers():
+    def layer(module: str) -> str:
+        parts = module.split(".")
+        return parts[1] if len(parts) > 1 else "hpcjax"
+
+    up = []
+    for m, deps in graph().items():
+        if layer(m) == "hpcjax":
+            continue
+        assert layer(m) in LAYERS, f"{m}: its package is in no layer of tests/test_imports.py::LAYERS"
+        rank = LAYERS.index(layer(m))
+        up += [f"{m} -> {d}" for d in deps if layer(d) != "hpcjax" and LAYERS.index(layer(d)) > rank]
+    assert not up, "imports pointing up the layers: " + "; ".join(sorted(up))

@@ -7,7 +7,7 @@ import pytest
 
 from hpcjax.control import fsic
 from hpcjax.learn import registry
-from hpcjax.report import metrics
+from hpcjax.run import metrics
 from hpcjax.env import cost as env_cost, rollout
 from hpcjax.sim import tasks
 from hpcjax.train.config import config_from_dict as from_dict

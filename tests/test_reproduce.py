@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from hpcjax.learn import registry
-from hpcjax.report import metrics, paper
+from hpcjax.run import metrics
+from hpcjax.report import paper
 from hpcjax.run import store
 from hpcjax.run import spec as specs
 

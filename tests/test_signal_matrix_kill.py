@@ -8,8 +8,8 @@ import signal
 
 import pytest
 
-# outside the quick tier (-m "not slow")
-pytestmark = pytest.mark.slow
+# the long tier (-m long), which the full suite leaves out: real signals to several processes
+pytestmark = [pytest.mark.slow, pytest.mark.long]
 
 from test_bad_input import assert_same_records, finished, records, run_cli, train  # noqa: F401
 import held

@@ -47,7 +47,7 @@ def test_kill_and_resume_matches_uninterrupted(uninterrupted, tmp_path):
     p.wait()
     assert not (out / "summary.json").exists()
     # the unfinished run can be watched: metrics.csv has its finished chunks, report draws them
-    from hpcjax.report import progress
+    from hpcjax.run import progress
 
     so_far = progress.read(out / "metrics.csv")
     assert so_far and {r["chunk"] for r in so_far} == set(range(1, max(r["chunk"] for r in so_far) + 1))
@@ -231,7 +231,7 @@ def test_load_a_train_run(uninterrupted):
 def test_chunk_metrics_of_an_all_invalid_chunk_are_nan_not_a_crash():
     """A chunk in which every evaluation was invalid (e.g. a walk too short for the feature
     rules) has no stage cost: metrics.csv gets NaN, where it used to raise float(None)."""
-    from hpcjax.report import progress
+    from hpcjax.run import progress
 
     m = {"stage_cost": progress._over_trials(np.full(4, np.nan), "stage_cost"), "valid": progress._fraction(np.zeros((4, 2), bool))}
     rows = progress.rows("g", 1, 2, m)

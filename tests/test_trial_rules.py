@@ -375,7 +375,7 @@ def test_the_first_step_records_no_cost():
 def test_an_invalid_gait_is_recorded_with_its_reason():
     """A gait with a degenerate phase (issue #12) is invalid for learning: every phase reset,
     the reason kept in the records, and summary.json counts such evaluations by reason."""
-    from hpcjax.report import metrics
+    from hpcjax.run import metrics
 
     algo = stub()
     s = trial.init(CFG, algo, jax.random.PRNGKey(0), TARGET)

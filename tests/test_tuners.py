@@ -17,7 +17,7 @@ import reference as ref
 from hpcjax.control import fsic
 from hpcjax.learn import registry, tuner
 from hpcjax.learn.config import LearnConfig
-from hpcjax.report import metrics
+from hpcjax.run import metrics
 from hpcjax.train import protocol, trial
 
 # outside the quick tier (-m "not slow"): CMA-ES and random search through the runner and the CLI
@@ -164,6 +164,7 @@ def _records(out):
         return {k: z[k] for k in z.files}
 
 
+@pytest.mark.long  # the long tier
 # three processes each; the kill-and-resume path is also tested for cmarl (tests/test_train_e2e.py)
 @pytest.mark.parametrize("name", TUNERS)
 def test_train_a_tuner_killed_and_resumed_is_bit_identical(name, tmp_path):
@@ -204,6 +205,7 @@ def test_jacobi_eigh_matches_lapack():
         np.testing.assert_allclose(v.T @ v, np.eye(12), rtol=0, atol=1e-13)
 
 
+@pytest.mark.long  # the long tier: every method timed on the same walks
 def test_speed_benchmark_measures_every_method_on_equal_walks(tmp_path):
     """benchmarks/tuners.py on a small case: each method makes trials x walks walks, timed."""
     import json

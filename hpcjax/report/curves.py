@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from hpcjax.io import save_figure
-from hpcjax.report import metrics
+from hpcjax.run import metrics, progress
 
 CURVES = ("stage_cost", "peak_error", "symmetry")
 TITLES = {"stage_cost": "stage cost", "peak_error": "peak error", "symmetry": "gait asymmetry"}
@@ -285,3 +285,41 @@ def plot_curves(path, runs: dict, prefix: str = "train", title: str = "", algos:
     """`hpcjax report`'s learning_curves.png / evaluation_curves.png: figure_curves of the runs."""
     what = {"train": "Training", "eval": "Evaluation pass (learned policy, no learning or noise)"}[prefix]
     figure_curves(path, runs, prefix, f"{what}{': ' + title if title else ''}", algos=algos)
+
+
+def plot_progress(path_csv, out_png, title: str = "") -> Path:
+    """The curves so far: one panel per metric, one line per group, the CI as a band where it
+    is defined (over n >= 5 trials; fewer: the line alone)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    from hpcjax.io import save_figure
+
+    data = progress.read(path_csv)
+    if not data:
+        raise ValueError(f"{path_csv}: no chunk finished yet")
+    names = list(dict.fromkeys(r["metric"] for r in data))
+    groups = list(dict.fromkeys(r["group"] for r in data))
+    cols = 3
+    fig, axes = plt.subplots(-(-len(names) // cols), cols, figsize=(12, 3.2 * -(-len(names) // cols)), squeeze=False)
+    for ax, name in zip(axes.flat, names):
+        for g in groups:
+            rs = sorted((r for r in data if r["metric"] == name and r["group"] == g), key=lambda r: r["step"])
+            x = [r["step"] for r in rs]
+            ax.plot(x, [r["mean"] for r in rs], marker="o", ms=3, label=g)
+            if rs and min(r["n"] for r in rs) >= 5:
+                ax.fill_between(x, [r["ci_low"] for r in rs], [r["ci_high"] for r in rs], alpha=0.2)
+        ax.set_xlabel("walk (one learning step; end of chunk)")
+        ax.set_ylabel(progress.LABELS.get(name, name))
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_title(name.replace("_", " "))
+    for ax in list(axes.flat)[len(names):]:
+        ax.set_visible(False)
+    axes.flat[0].legend(fontsize=7)
+    last = max(r["step"] for r in data)
+    fig.suptitle(title or f"Run so far: metrics of each finished chunk (up to step {last}); band: 95 % CI over trials")
+    save_figure(fig, out_png)
+    return Path(out_png)

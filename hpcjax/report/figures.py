@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from hpcjax.io import save_figure
-from hpcjax.report import metrics
+from hpcjax.run import metrics
 from hpcjax.report.paper import PAPER_TABLE1, describe_criterion
 
 CURVES = ("stage_cost", "peak_error", "symmetry")

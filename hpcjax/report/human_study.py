@@ -12,7 +12,7 @@ them and holds the pages' copies equal.
 
 Pairs: trials share (seed, initial impedance row) across algorithms, variants and human models.
 Δ is a paired mean difference (first − second; for success, of the 0/1 outcomes) with a
-percentile bootstrap 95 % CI (hpcjax.report.metrics.bootstrap_mean_ci); p is McNemar's exact
+percentile bootstrap 95 % CI (hpcjax.run.metrics.bootstrap_mean_ci); p is McNemar's exact
 test for success and the Wilcoxon signed-rank test otherwise (hpcjax.report.paper).
 """
 from __future__ import annotations
@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hpcjax.report import metrics, paper, readme
+from hpcjax.run import metrics
+from hpcjax.report import paper, readme
 
 MODELS = ("none", "authors", "adaptive")
 BENCH = ("cmarl", "single", "coma", "maddpg")

@@ -22,7 +22,7 @@ import io as _io
 import numpy as np
 
 from hpcjax.io import atomic_write_text
-from hpcjax.report import metrics
+from hpcjax.run import metrics
 
 # Paper Table 1 (level ground, "1 m/s"), mean ± std, as transcribed in
 # /work/shared/reference/README.md, "Headline results to reproduce (paper Table 1)".
@@ -95,7 +95,7 @@ def describe_criterion(rec: dict, criterion: str, prefix: str = "train") -> dict
     std, n and its 95 % t CI within the quantity's range (convergence steps: the converged trials)."""
     if criterion in SPLIT_OF:
         return metrics.describe_proportion(outcome(rec, SPLIT_OF[criterion]))
-    return metrics.describe(metrics.per_trial(rec, prefix)[criterion], metrics.RANGES[criterion])
+    return metrics.describe(metrics.per_trial(rec, prefix)[criterion], metrics.VALUE_RANGES[criterion])
 
 
 def table_criteria(rec: dict) -> tuple:
@@ -334,7 +334,7 @@ def table_markdown(table: dict, reference: str, protocol: dict) -> str:
         f"Stage cost, peak error and symmetry are read over each trial's final {window} active learning steps; "
         f"**converged** (training): every phase in the band in ≥ {conv_min} of {conv_window} learning steps, and "
         f"convergence steps the learning steps until then; **success** (evaluation pass): every phase in the band "
-        f"in ≥ {metrics.CONV_MIN} of the pass's last 10 steps (definitions: `hpcjax/report/metrics.py`).",
+        f"in ≥ {metrics.CONV_MIN} of the pass's last 10 steps (definitions: `hpcjax/run/metrics.py`).",
         "",
         "- **ours**: mean ± std over trials [95 % CI of the mean, t distribution, within the quantity's range; "
         f"none from fewer than {metrics.MIN_CI_N} trials] (n trials; n of all and why, where trials have no value); "

@@ -4,7 +4,7 @@ reproduction, and the long tables a run folder keeps beside records.npz.
     import hpcjax
     r = hpcjax.load("runs/reproduce_quick")      # or a `train` run folder, or a sweep folder
     r.kind                                       # "run", "sweep" or "reproduce"
-    r.trials      # one row per trial x split x metric (the metrics of hpcjax/report/metrics.py)
+    r.trials      # one row per trial x split x metric (the metrics of hpcjax/run/metrics.py)
     r.steps       # one row per trial x split x step x metric (the per-step curves and flags)
     r.trials.pivot_table(index=["run", "seed", "row"], columns="metric", values="value")
 
@@ -13,7 +13,7 @@ point), algo, task, trial (index within the run), seed, row (initial impedance r
 impedance_file, one column per swept hyper-parameter (sweeps), split ("train" or "eval"),
 metric, value; `steps` adds step (1-based). Each split's 0/1 outcome has its own metric name:
 converged (split train), success (split eval: the evaluation pass), kept_success (split kept). Per-step metrics: stage_cost, peak_error, symmetry
-(hpcjax.report.metrics.step_curves; NaN where the gait was not valid, and stage cost from
+(hpcjax.run.metrics.step_curves; NaN where the gait was not valid, and stage cost from
 step 2), valid, active, safety_reset and in_band (every phase in the band) as 0/1.
 `r.progress` is the run's metrics.csv (written per chunk) when there is one, and `r.summary`
 the parsed summary.json(s).
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hpcjax.report import metrics
+from hpcjax.run import metrics
 
 TRIAL_METRICS = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "converged", "success",
                  "kept_success", "safety_resets", "unsafe_walks", "walks_to_band")

@@ -191,7 +191,8 @@ def walks() -> list:
 
 
 def _rel_row(rec: dict, level: dict | None) -> dict:
-    from hpcjax.report import metrics, paper
+    from hpcjax.run import metrics
+    from hpcjax.report import paper
 
     t = metrics.per_trial(rec)
     valid = rec["train_valid"].astype(bool)

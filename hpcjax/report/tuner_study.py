@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hpcjax.report import curves, metrics, paper, readme
+from hpcjax.run import metrics
+from hpcjax.report import curves, paper, readme
 
 ALGOS = ("cmarl", "single", "coma", "maddpg", "cmaes", "random", "coord")
 TUNERS = ("cmaes", "random", "coord")

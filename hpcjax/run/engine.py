@@ -227,8 +227,8 @@ class GroupResult:
 
 
 def _chunk_metrics(rec, state, n: int) -> dict:
-    """The watchable metrics of one chunk over this process's real trials (report.progress)."""
-    from hpcjax.report import progress
+    """The watchable metrics of one chunk over this process's real trials (run.progress)."""
+    from hpcjax.run import progress
     from hpcjax.scale import devices
 
     rows, (r, conv) = devices.local_rows((rec, state.converged_at))
@@ -244,7 +244,7 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
     checkpointing every `checkpoint_every` chunks into checkpoint_dir, then run the evaluation
     pass. progress_fn(walks, metrics) is called after every chunk (walks: learning steps times
     this process's trials; metrics: the walk rates without and with compile time, compile time,
-    and the chunk's watchable metrics under "metrics", hpcjax.report.progress), after the
+    and the chunk's watchable metrics under "metrics", hpcjax.run.progress), after the
     evaluation pass, and with walks 0 and metrics {"compiling": program} before a program
     compiles (minutes cold), so that a bar can say what it waits for."""
     import jax

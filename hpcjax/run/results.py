@@ -15,7 +15,7 @@ from hpcjax import io, provenance
 from hpcjax.run import store
 
 # results.csv's metrics (a split has those of them it defines: converged in train, success in eval,
-# kept_success in kept; hpcjax.report.metrics.OUTCOME)
+# kept_success in kept; hpcjax.run.metrics.OUTCOME)
 METRICS = ("stage_cost", "peak_error", "symmetry", "convergence_steps", "converged", "success", "kept_success",
            "safety_resets", "diverged", "unsafe_walks", "walks_to_band")
 # the names summary.json used before each split's outcome had its own (read on, renamed)
@@ -24,7 +24,7 @@ OLD_OUTCOME = "success_rate"
 
 def run_summary(group, rec: dict, timing: dict, eval_steps: int) -> dict:
     """summary.json of a run folder: {algo: {train, eval, task, timing, provenance}}."""
-    from hpcjax.report import metrics
+    from hpcjax.run import metrics
 
     s = {"train": metrics.summary(rec, "train")}
     if eval_steps:
@@ -47,7 +47,7 @@ def point_label(hp: dict) -> str:
 def merge(out, spec, layout: dict, compute_s: float | None = None) -> dict:
     """Shards -> records/<group>.npz, results.csv and summary.json (last); then the work folders
     go. Idempotent: a merge killed half-way is redone by the next --resume."""
-    from hpcjax.report import metrics
+    from hpcjax.run import metrics
     from hpcjax.train import trial
 
     out = Path(out)
@@ -123,7 +123,7 @@ def _check_part(path, where: str, part, split: str) -> None:
     """One split of a summary (train or eval) as `hpcjax report` reads it; a summary written
     before the outcomes had their own names (success_rate in every split) is read on, its
     success_rate renamed to the split's outcome (converged, success, kept_success)."""
-    from hpcjax.report import metrics
+    from hpcjax.run import metrics
 
     if not isinstance(part, dict):
         raise ValueError(f"{path}: {where} is not a table of metrics")

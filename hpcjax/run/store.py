@@ -134,7 +134,7 @@ def guard(meta_path: Path, want: dict, *, resume: bool, finished: bool = False, 
 def append_metrics(path: Path, group: str, chunk: int, step: int, m: dict) -> None:
     """One finished chunk's metrics into metrics.csv (rewritten atomically; a resumed run's
     recomputed chunks replace the rows the killed run wrote of them)."""
-    from hpcjax.report import progress
+    from hpcjax.run import progress
 
     text = path.read_text() if path.is_file() else ""
     io.atomic_write_text(path, progress.merge_rows(text, group, chunk, progress.rows(group, chunk, step, m)))

@@ -24,7 +24,7 @@ convergence, or the end of training):
   before this was recorded).
 summary() also counts the evaluations without a usable gait by reason (invalid_evaluations).
 Aggregates: mean, std (ddof 1), n and a 95 % t confidence interval of the mean, clipped to the
-quantity's range (RANGES: a cost is >= 0) and none from fewer than MIN_CI_N values; the 0/1
+quantity's range (VALUE_RANGES: a cost is >= 0) and none from fewer than MIN_CI_N values; the 0/1
 outcomes (OUTCOME) as k of n with the Clopper-Pearson exact interval (describe_proportion).
 """
 from __future__ import annotations
@@ -43,7 +43,7 @@ OUTCOME = {"train": "converged", "eval": "success", "kept": "kept_success"}
 OUTCOME_TEXT = {"converged": "converged (training)", "success": "success (evaluation pass)",
                 "kept_success": "kept success (kept-impedance check)"}
 # the values a quantity can take (a confidence interval is clipped to them)
-RANGES = {"stage_cost": (0.0, np.inf), "peak_error": (0.0, np.inf), "symmetry": (0.0, 1.0),
+VALUE_RANGES = {"stage_cost": (0.0, np.inf), "peak_error": (0.0, np.inf), "symmetry": (0.0, 1.0),
           "convergence_steps": (1.0, np.inf), "safety_resets": (0.0, np.inf), "unsafe_walks": (0.0, np.inf),
           "walks_to_band": (1.0, np.inf)}
 MIN_CI_N = 3  # no t interval from fewer values (cells say "no interval")
@@ -153,7 +153,7 @@ def describe_proportion(outcomes) -> dict:
 def summary(rec: dict, prefix: str = "train", window: int = 10) -> dict:
     t = per_trial(rec, prefix, window)
     outcome = OUTCOME[prefix]
-    out = {k: describe(v, RANGES.get(k, (-np.inf, np.inf))) for k, v in t.items() if k not in (outcome, "diverged")}
+    out = {k: describe(v, VALUE_RANGES.get(k, (-np.inf, np.inf))) for k, v in t.items() if k not in (outcome, "diverged")}
     out[outcome] = describe_proportion(t[outcome])
     out["diverged"] = int(t["diverged"].sum()) if "diverged" in t else None
     out["trials"] = int(len(rec["seeds"]))

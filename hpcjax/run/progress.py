@@ -4,7 +4,7 @@ them, the store appends them to metrics.csv), and the curves so far of an unfini
 metrics.csv is tidy: group, chunk, step, metric, mean, ci_low, ci_high, n. Per chunk, over the
 trials of the group (a sweep's: process 0's):
 - stage_cost, peak_error, symmetry: each trial's mean over the chunk's steps with a valid gait
-  (definitions of hpcjax.report.metrics.step_curves), then mean and 95 % t CI over trials
+  (definitions of hpcjax.run.metrics.step_curves), then mean and 95 % t CI over trials
   (within the metric's range; none from fewer than 3 trials);
 - converged: the fraction of trials converged by the chunk's last step, Clopper-Pearson 95 %;
 - valid: the fraction of the chunk's evaluations with a usable gait, Clopper-Pearson 95 %;
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hpcjax.report import metrics
+from hpcjax.run import metrics
 
 COLUMNS = ("group", "chunk", "step", "metric", "mean", "ci_low", "ci_high", "n")
 CURVES = ("stage_cost", "peak_error", "symmetry")
@@ -37,10 +37,10 @@ def _none_nan(x):
 
 
 def _over_trials(values, name: str) -> dict:
-    """A metric over trials, its CI within the metric's range (metrics.RANGES); NaN (not None)
+    """A metric over trials, its CI within the metric's range (metrics.VALUE_RANGES); NaN (not None)
     where no trial has a value, e.g. a chunk in which every evaluation was invalid, and for the
     CI from fewer than metrics.MIN_CI_N trials."""
-    d = metrics.describe(values, metrics.RANGES[name])
+    d = metrics.describe(values, metrics.VALUE_RANGES[name])
     lo, hi = d["ci95"] if d["ci95"] is not None else (None, None)
     return {"mean": _none_nan(d["mean"]), "ci_low": _none_nan(lo), "ci_high": _none_nan(hi), "n": d["n"]}
 
@@ -90,41 +90,3 @@ def read(path) -> list[dict]:
         for k in ("mean", "ci_low", "ci_high"):
             r[k] = float(r[k])
     return out
-
-
-def plot(path_csv, out_png, title: str = "") -> Path:
-    """The curves so far: one panel per metric, one line per group, the CI as a band where it
-    is defined (over n >= 5 trials; fewer: the line alone)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.ticker import MaxNLocator
-
-    from hpcjax.io import save_figure
-
-    data = read(path_csv)
-    if not data:
-        raise ValueError(f"{path_csv}: no chunk finished yet")
-    names = list(dict.fromkeys(r["metric"] for r in data))
-    groups = list(dict.fromkeys(r["group"] for r in data))
-    cols = 3
-    fig, axes = plt.subplots(-(-len(names) // cols), cols, figsize=(12, 3.2 * -(-len(names) // cols)), squeeze=False)
-    for ax, name in zip(axes.flat, names):
-        for g in groups:
-            rs = sorted((r for r in data if r["metric"] == name and r["group"] == g), key=lambda r: r["step"])
-            x = [r["step"] for r in rs]
-            ax.plot(x, [r["mean"] for r in rs], marker="o", ms=3, label=g)
-            if rs and min(r["n"] for r in rs) >= 5:
-                ax.fill_between(x, [r["ci_low"] for r in rs], [r["ci_high"] for r in rs], alpha=0.2)
-        ax.set_xlabel("walk (one learning step; end of chunk)")
-        ax.set_ylabel(LABELS.get(name, name))
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.set_title(name.replace("_", " "))
-    for ax in list(axes.flat)[len(names):]:
-        ax.set_visible(False)
-    axes.flat[0].legend(fontsize=7)
-    last = max(r["step"] for r in data)
-    fig.suptitle(title or f"Run so far: metrics of each finished chunk (up to step {last}); band: 95 % CI over trials")
-    save_figure(fig, out_png)
-    return Path(out_png)
