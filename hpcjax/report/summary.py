@@ -32,7 +32,7 @@ def load(results: Path) -> dict:
 
 
 def _paper_rate(algo: str) -> str:
-    pv = paper.PAPER_TABLE1[algo].get("success_rate")
+    pv = paper.PAPER_TABLE1[algo].get("success")
     return "—" if pv is None else f"{pv[0]:.2f}"
 
 
@@ -47,7 +47,7 @@ def rows(data: dict) -> list[tuple[str, str, str, str]]:
     for a in human_study.BENCH:  # Table 1: the four arms without a physical human
         out.append((f"Table 1, level: success (evaluation pass), {paper.algo_label(a)}, human = none",
                     human_study._rate(human["table1"]["none"][a]["success_eval"]), _paper_rate(a), _link("human")))
-    gap = paper.PAPER_TABLE1["cmarl"]["success_rate"][0] - paper.PAPER_TABLE1["single"]["success_rate"][0]
+    gap = paper.PAPER_TABLE1["cmarl"]["success"][0] - paper.PAPER_TABLE1["single"]["success"][0]
     for m in human["models"]:  # the paper's question: does knowing the human help?
         out.append((f"w/human − wout/human success, human = {m} (paired)",
                     human_study._delta(human["table1"][m]["single"]["vs_cmarl"]["success_eval"]), f"+{gap:.2f}",
