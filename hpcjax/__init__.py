@@ -56,7 +56,7 @@ def use_host_devices(n: int | None = None) -> int:
     """Split the CPU into n JAX host devices (default: HPCJAX_HOST_DEVICES, else one per core)
     so that the trial axis is sharded over the cores, one program per core: on the 2-core
     development machine the learning loop runs about 1.7x faster than on one device that XLA
-    parallelises by itself (README, Learning throughput). It only works before JAX creates its
+    parallelises by itself (docs/performance.md, learning throughput). It only works before JAX creates its
     CPU backend. The user's XLA_FLAGS are kept (the flag is appended to them) and a device count
     already in them wins; JAX_PLATFORMS is never touched. The `hpcjax` command calls it first;
     a library user may too. Returns the count it set, 0 when it left XLA_FLAGS alone."""

@@ -20,6 +20,8 @@ t - 1's action (hpcjax.train.trial.Record.stage_cost), so step 1 has none.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from hpcjax.io import save_figure

@@ -5,7 +5,7 @@ and foot slip, one vmapped batch per task with the intact knee at the task's own
 
     python -m hpcjax.report.task_margins [--out docs/results] [--docs .] [--random 500]
 
-writes docs/results/task_margins.json and task_margins.md and refreshes their block in README.md
+writes docs/results/task_margins.json and task_margins.md and refreshes their block in docs/tasks.md
 or docs/*.md, wherever it lives (hpcjax.report.readme.fill_docs).
 """
 from __future__ import annotations

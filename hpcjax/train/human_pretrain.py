@@ -12,7 +12,7 @@ a = clip(pi(s) + noise N(0, 1), -1, 1), moves its impedance by a * bounds * 0.3 
 intact box and learns on the transition it saw (not across an episode's start or an invalid
 gait). The networks at the end are frozen: they are the `authors` human of every trial.
 
-`assess` measures what the frozen human does (written beside the weights and in the README):
+`assess` measures what the frozen human does (written beside the weights and in docs/human_study.md):
 from `starts` perturbed intact impedances it walks `steps` times, against a human that keeps
 its starting impedance.
 """

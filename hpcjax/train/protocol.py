@@ -5,7 +5,7 @@
 `multilayerperceptron/mlp_*.m`); `engine-v1` is what this engine did before, kept so old
 results can be reproduced. Each rule below is one or more config keys; a protocol is the
 values of all of them, applied over `TrialConfig()` before a config file's own keys, so a file
-can still change any single switch. The rule table in the README is this table.
+can still change any single switch. The rule table in docs/learning.md is this table.
 
 A rule's keys, its `authors` values and its source are its fields' (hpcjax.train.config: the
 field metadata `rule` and `source`, the defaults ARE protocol authors); what is stated here is
@@ -92,7 +92,7 @@ def _fmt(d: dict) -> str:
 
 
 def table_markdown() -> str:
-    """The README's protocol table: each rule, its source, the default and the switch."""
+    """The protocol table of docs/learning.md: each rule, its source, the default and the switch."""
     lines = ["| # | rule (default: protocol `authors`) | source | default | engine-v1 / other setting |",
              "|---|---|---|---|---|"]
     for r in RULES:
