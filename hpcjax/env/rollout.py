@@ -256,13 +256,10 @@ def sensor_noise(cfg: SimConfig, clean: Gait, key) -> Gait:
     program it is compiled into. XLA on CPU contracts a multiply feeding an add into one fused
     multiply-add where it can, and here both operands are products (degrees(peak_p - peak_i)
     and sigma * normal): which one it fuses depends on the program around it, so a walk and
-    a frozen trial's replay of its kept gait (hpcjax.train.trial) would round differently. The
-    selects below (never taken: a normal draw and a sum with a finite draw are NaN only where
-    the peak error is) hide the products from the add."""
+    a frozen trial's replay of its kept gait (hpcjax.train.trial) would round differently
+    (`safety.rounded_sum` hides the products from the add)."""
     n = jax.random.normal(key, (4,), clean.peak_err_deg.dtype)
-    c = jnp.where(jnp.isnan(n), n, clean.peak_err_deg)
-    noise = jnp.where(jnp.isnan(clean.peak_err_deg), clean.peak_err_deg, cfg.sensor_noise_deg * n)
-    return _judged(cfg, clean.replace(peak_err_deg=c + noise))
+    return _judged(cfg, clean.replace(peak_err_deg=safety.rounded_sum(clean.peak_err_deg, cfg.sensor_noise_deg * n)))
 
 
 def gait_shape(cfg: SimConfig) -> Gait:

@@ -39,8 +39,27 @@ def _count_hits(event, **_):
         _CACHE_HITS["n"] += 1
 
 
+# A trial's bits are its own: XLA CPU vectorises a fused loop over the batch, and LLVM gives the
+# loop a vector body and an epilogue for the lanes left over, which round differently (the same
+# trial, in every lane of a 16-lane batch, gave other bits in lanes 12-15 than in lanes 0-11;
+# which lanes fall in the epilogue depends on the batch size and on what else is fused, so a
+# trial's records depended on its neighbours, its lane and the batch size). With the preferred
+# vector width at one float64 (64 bits) there is one code path for every lane: the same trial
+# gives the same bits alone, in any lane of any batch and on any device count
+# (tests/test_trial_bits.py); the cost in walks/s is in docs/performance.md.
+CPU_COMPILER_OPTIONS = {"xla_cpu_prefer_vector_width": 64}
+
+
+def compiler_options(platform: str | None = None) -> dict:
+    """The options every engine program is compiled with (CPU_COMPILER_OPTIONS on CPU)."""
+    import jax
+
+    return dict(CPU_COMPILER_OPTIONS) if (platform or jax.default_backend()) == "cpu" else {}
+
+
 def _compile(fn, *args) -> tuple[object, dict]:
-    """fn.lower(*args).compile(), timed, noting whether the persistent cache served it."""
+    """fn.lower(*args).compile(compiler_options()), timed, noting whether the persistent cache
+    served it."""
     import jax
 
     if not _CACHE_HITS["listening"]:
@@ -48,7 +67,7 @@ def _compile(fn, *args) -> tuple[object, dict]:
         _CACHE_HITS["listening"] = True
     before = _CACHE_HITS["n"]
     t0 = time.perf_counter()
-    compiled = fn.lower(*args).compile()
+    compiled = fn.lower(*args).compile(compiler_options())
     return compiled, {"compile_s": time.perf_counter() - t0, "from_cache": _CACHE_HITS["n"] > before}
 
 
@@ -263,7 +282,7 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
     host = devices.pad((np.asarray(trials.keys()), trials.inits, trials.hparams), size)
     keys, inits, hp = devices.put_global(host, mesh)
     task = _replicated(jax.tree.map(np.float64, task), mesh)
-    state = programs.init(keys, inits, hp, task)
+    state = programs.get("init", keys, inits, hp, task)(keys, inits, hp, task)
     chunk_c = programs.get("chunk", state, hp, task)
     shapes = chunk_c.out_info[1]
     zeros = jax.jit(lambda: jax.tree.map(lambda s: jax.numpy.zeros((s.shape[0], steps) + s.shape[2:], s.dtype), shapes),
