@@ -86,7 +86,7 @@ def test_progress_says_what_compiles_and_counts_walks(on_run):
 
     r, events = on_run
     compiling = [(w, m["compiling"]) for w, m in events if "compiling" in m]
-    assert events[0] == (0, {"compiling": "chunk"}) and all(w == 0 for w, _ in compiling)
+    assert events[:2] == [(0, {"compiling": "init"}), (0, {"compiling": "chunk"})] and all(w == 0 for w, _ in compiling)
     assert sorted(name for _, name in compiling) == sorted(r.timing["compiled"])  # each announced, once
     chunks = [(w, m) for w, m in events if "chunk" in m]
     evaluation = [(w, m) for w, m in events if m.get("evaluation")]

@@ -224,12 +224,13 @@ def test_every_accepted_key_is_traceable():
         assert jax.tree.map(lambda a: (a.shape, a.dtype), st) == jax.tree.map(lambda a: (a.shape, a.dtype), st2), name
         assert rec.impedance.shape == (2, 2, 12)
         if name == "cmarl":
-            ev = jax.eval_shape(p.evaluate, st, hp, task)
-            assert set(ev) == {"eval"} and ev["eval"].valid.shape == (2, 2)  # no kept check unless asked
+            ev = jax.eval_shape(p.evaluate, st, hp, task)  # the passes' first states, run by the chunk
+            assert set(ev) == {"eval"} and p.passes == {"eval": 2}  # no kept check unless asked
+            assert jax.tree.structure(ev["eval"]) == jax.tree.structure(st)
             assert jax.eval_shape(p.init, keys2, jnp.ones((2, 12)), {}, task).impedance.shape == (2, 12)  # no grid
         if name == "cmaes":
             kp = engine.Programs(cfg, registry.get(name), w, 2, 2, m, keep_walks=3)
-            assert jax.eval_shape(kp.evaluate, st, hp, task)["kept"].valid.shape == (2, 3)
+            assert set(jax.eval_shape(kp.evaluate, st, hp, task)) == {"eval", "kept"} and kp.passes["kept"] == 3
 
 
 def test_process_settings_from_flags_and_environment():

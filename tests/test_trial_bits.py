@@ -20,9 +20,9 @@ from hpcjax.train import trial
 pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
-# conv_window 3, conv_min 2: trials converge within the first chunk, so compaction moves the
-# walking lanes to a smaller batch ("eager": at every size of the ladder) for the second one
-CFG = trial.TrialConfig(steps=10, conv_window=3, conv_min=2, compact=True, compact_policy="eager")
+# conv_window 3, conv_min 2: trials converge within the first chunks, so compaction moves the
+# walking lanes to smaller batches ("eager": at every size of the ladder) for the later ones
+CFG = trial.TrialConfig(steps=20, conv_window=3, conv_min=2, compact=True, compact_policy="eager")
 PICK = np.r_[0:4, 80:84]  # seeds 0 and 1, impedance rows 0-3
 
 

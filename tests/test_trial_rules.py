@@ -294,6 +294,12 @@ def test_the_human_explores_unless_every_phase_is_in_the_band():
 def test_the_evaluation_pass_neither_learns_nor_explores():
     e = trial.evaluation_config(CFG, steps=7)
     assert (e.steps, e.learn_enabled, e.explore, e.sensor_noise, e.stop_on_convergence) == (7, False, False, False, False)
+    # the runs use the training program with these switches traced (trial.Mode)
+    m = trial.EVALUATE
+    assert (m["learn"], m["explore"], m["noise"], m["stop"], m["hold"]) == (False, False, False, False, False)
+    k, kc = trial.KEEP, trial.keep_config(CFG)
+    assert (k["learn"], k["explore"], k["noise"], k["stop"], k["hold"]) == (
+        kc.learn_enabled, kc.explore, kc.sensor_noise, kc.stop_on_convergence, kc.hold)
 
 
 # ----------------------------------------------------------------------------- impedance

@@ -28,11 +28,11 @@ class Safety:
     quick_fails: jnp.ndarray  # int32: resets within quick_fail_steps of the previous one
 
 
-def safety(cfg, status, valid, fail_streak, since_reset, quick_fails, bad_net=None) -> Safety:
+def safety(cfg, status, valid, fail_streak, since_reset, quick_fails, bad_net=None, learning=True) -> Safety:
     """status (4,) int32 and valid (bool) of this step's gait; fail_streak, since_reset and
     quick_fails as carried; bad_net (bool): the networks' weights are not all finite, or None
     where there are no networks to re-initialise (learning off: no reinit, the quick-failure
-    count is kept)."""
+    count is kept); learning (traced bool, hpcjax.train.trial.Mode): False is learning off too."""
     failing = status == -1
     fail_streak = jnp.where(failing, fail_streak + 1, 0)
     reset_all = ~valid | jnp.any(fail_streak >= cfg.reset_all_after)
@@ -43,7 +43,7 @@ def safety(cfg, status, valid, fail_streak, since_reset, quick_fails, bad_net=No
     if bad_net is None:
         reinit = jnp.zeros((), bool)
     else:
-        reinit = (quick_fails >= cfg.reinit_after) | bad_net
+        reinit = learning & ((quick_fails >= cfg.reinit_after) | bad_net)
         quick_fails = jnp.where(reinit, 0, quick_fails)
     return Safety(
         reset=reset,

@@ -103,17 +103,21 @@ class Programs:
 
         self.init = per_device(lambda k, i, hp, task: trial.init(with_hp(hp, task), algo, k, i), 4)
         self.chunk = per_device(lambda st, hp, task: trial.make_chunk(with_hp(hp, task), algo, walker, chunk)(st), 3)
-        self.evaluate = None
+        # the evaluation pass and (keep_walks) the kept-impedance check: their first states
+        # (trial.evaluation_start, trial.keep_start), one small program, then the learning
+        # chunk in their modes: no second program that walks
+        self.passes = {}
         if eval_steps:
-            # the evaluation pass and (keep_walks) the kept-impedance check, one program
-            def passes(st, hp, task):
-                c = with_hp(hp, task)
-                out = {"eval": trial.make_evaluate(c, algo, walker, eval_steps)(st)}
-                if keep_walks:
-                    out["kept"] = trial.make_keep_check(c, algo, walker, keep_walks)(st)
-                return out
+            self.passes["eval"] = eval_steps
+            if keep_walks:
+                self.passes["kept"] = keep_walks
 
-            self.evaluate = per_device(passes, 3)
+        def starts(st, hp, task):
+            c = with_hp(hp, task)
+            begin = {"eval": trial.evaluation_start, "kept": trial.keep_start}
+            return {name: begin[name](c, algo, st) for name in self.passes}
+
+        self.evaluate = per_device(starts, 3) if self.passes else None
         # compaction: the chunk of frozen (converged) lanes, without the walk, and the gather
         # of the walking lanes into a smaller batch and their scatter back (idx: lane indices,
         # out-of-range ones mark the small batch's padding: gathered clipped, never scattered)
@@ -344,21 +348,24 @@ def run_group(programs: Programs, cfg, algo_name: str, trials, task, mesh, *, st
     if ckpt is not None:
         ckpt.close()
     t_learned = time.perf_counter() - t_begin  # the learning loop with its compiles, init and checkpoints
-    ev, t_eval = None, 0.0
+    passes, t_eval = {}, 0.0
     if programs.evaluate is not None:
-        evaluate = programs.get("evaluate", state, hp, task)
         t0 = time.perf_counter()
-        ev = evaluate(state, hp, task)
-        jax.block_until_ready(ev)
+        begin = programs.get("evaluate", state, hp, task)(state, hp, task)
+        for name, length in programs.passes.items():  # the learning chunk, in the pass's mode
+            st, parts = begin[name], []
+            for _ in range(-(-length // chunk)):
+                st, r = chunk_c(st, hp, task)
+                parts.append(devices.local_rows(r)[1])
+            passes[name] = jax.tree.map(lambda *a: np.concatenate(a, axis=1)[:, :length], *parts)
         t_eval = time.perf_counter() - t0
         if progress_fn is not None:
             progress_fn(eval_steps * n_local, {"walks_per_s": eval_steps * n_local / max(t_eval, 1e-9),
                                                "step": steps, "trials": n_local, "evaluation": True})
-    rows, local = devices.local_rows({"train": records, "state": state} if ev is None
-                                     else {"train": records, "state": state, **ev})
+    rows, local = devices.local_rows({"train": records, "state": state})
     keep = rows < n  # padded lanes are dropped here
     sel = rows[keep]
-    local = jax.tree.map(lambda a: a[keep], local)
+    local = jax.tree.map(lambda a: a[keep], {**local, **passes})
     steps_run = (n_chunks - start) * chunk
     timing = {
         "process": jax.process_index(), "trials": int(sel.size), "padded_trials": size, "devices": mesh.size,

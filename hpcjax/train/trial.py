@@ -43,6 +43,29 @@ N_PHASES = 4
 
 
 @struct.dataclass
+class Mode:
+    """What the step does, as traced flags, so that the learning chunk, the evaluation pass and
+    the kept-impedance check are one compiled program (a static switch off in the config,
+    e.g. learn_enabled=False, still leaves its code out)."""
+
+    learn: jnp.ndarray  # bool: the learner (and an adaptive human) update, safety may re-initialise
+    explore: jnp.ndarray  # bool: exploration and actuator noise on the actions
+    noise: jnp.ndarray  # bool: sensor noise on the measured gait
+    stop: jnp.ndarray  # bool: a converged trial stops (stop_on_convergence)
+    hold: jnp.ndarray  # bool: no action is applied (the kept-impedance check)
+
+
+# NumPy, not jnp: a module first imported inside a trace must not hold traced constants
+TRAIN = dict(learn=True, explore=True, noise=True, stop=True, hold=False)
+EVALUATE = dict(learn=False, explore=False, noise=False, stop=False, hold=False)  # evaluation_config's switches
+KEEP = dict(learn=False, explore=False, noise=True, stop=False, hold=True)  # keep_config's switches
+
+
+def mode(**flags) -> Mode:
+    return Mode(**{k: jnp.asarray(np.bool_(v)) for k, v in flags.items()})
+
+
+@struct.dataclass
 class TrialState:
     step: jnp.ndarray
     key: jnp.ndarray
@@ -65,6 +88,7 @@ class TrialState:
     gait: rollout.Gait
     frozen: jnp.ndarray  # bool: done, and `gait` is that of the impedance it keeps (make_step(frozen=True))
     human: env_human.Human  # the physical human: intact impedance and networks (zeros under "none")
+    mode: Mode  # training, the evaluation pass or the kept-impedance check
 
 
 @struct.dataclass
@@ -128,7 +152,7 @@ def init_learner(cfg: TrialConfig, algo: Algorithm, key, init_impedance):
     return algo.init(key, cfg.learn, init_impedance) if algo.tuner else algo.init(key, cfg.learn)
 
 
-def init(cfg: TrialConfig, algo: Algorithm, key, init_impedance) -> TrialState:
+def init(cfg: TrialConfig, algo: Algorithm, key, init_impedance, flags: dict = TRAIN) -> TrialState:
     k_net, key = jax.random.split(key)
     imp = jnp.asarray(init_impedance, jnp.float64)
     return TrialState(
@@ -151,6 +175,7 @@ def init(cfg: TrialConfig, algo: Algorithm, key, init_impedance) -> TrialState:
         gait=jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), rollout.gait_shape(cfg.sim)),
         frozen=jnp.zeros((), bool),
         human=env_human.init(human_weights(cfg), cfg.task.intact),
+        mode=mode(**flags),
     )
 
 
@@ -166,7 +191,7 @@ class Convergence(NamedTuple):
     done: jnp.ndarray  # bool
 
 
-def convergence(cfg: TrialConfig, step, band_hist, converged_at, done, in_band, active) -> Convergence:
+def convergence(cfg: TrialConfig, step, band_hist, converged_at, done, in_band, active, stop=True) -> Convergence:
     """The convergence rule: the trial has converged at step k once, over the last conv_window
     steps (k + 1 >= conv_window of them seen), every phase was in the band at least conv_min
     times; converged_at keeps the first such k (only while active), and with
@@ -175,7 +200,7 @@ def convergence(cfg: TrialConfig, step, band_hist, converged_at, done, in_band, 
     count = jnp.sum(band, axis=0)
     conv_now = (step + 1 >= cfg.conv_window) & jnp.all(count >= cfg.conv_min)
     converged_at = jnp.where((converged_at < 0) & conv_now & active, step, converged_at)
-    done = done | (cfg.stop_on_convergence & (converged_at >= 0))
+    done = done | (cfg.stop_on_convergence & stop & (converged_at >= 0))
     return Convergence(band, converged_at, done)
 
 
@@ -203,7 +228,10 @@ def _evaluate(cfg: TrialConfig, algo: Algorithm, walker: model.Walker | None, s:
     intact = None if cfg.human == "none" else s.human.impedance
     clean = s.gait if walker is None else rollout.clean_features(
         cfg.sim, rollout.simulate(walker, cfg.sim, cfg.task, s.impedance, offset, intact))
-    g = rollout.sensor_noise(cfg.sim, clean, key) if cfg.sensor_noise else clean
+    g = clean
+    if cfg.sensor_noise:
+        noisy = rollout.sensor_noise(cfg.sim, clean, key)
+        g = jax.tree.map(lambda a, b: jnp.where(s.mode.noise, a, b), noisy, clean)
     return g, clean, offset
 
 
@@ -224,13 +252,15 @@ def _update(cfg: TrialConfig, algo: Algorithm, s: TrialState, o: Outcome, active
     -> (learner, learned (4,), bad_net: its weights are not all finite; None: learning off)."""
     if not cfg.learn_enabled:
         return s.learner, jnp.zeros(4, bool), None
+    on = active & s.mode.learn
     if algo.tuner:  # every walk is scored, a failing or invalid one too (its cost says so)
-        new = algo.update(s.learner, cfg.learn, s.impedance, o.cost, active)
-        return new, jnp.broadcast_to(active, (4,)), ~all_finite(new)
-    mask = learn_mask(cfg, o.gait.status, o.gait.valid & s.have_prev & active)
+        new = algo.update(s.learner, cfg.learn, s.impedance, o.cost, on)
+        new = jax.tree.map(lambda a, b: jnp.where(s.mode.learn, a, b), new, s.learner)
+        return new, jnp.broadcast_to(on, (4,)), s.mode.learn & ~all_finite(new)
+    mask = learn_mask(cfg, o.gait.status, o.gait.valid & s.have_prev & on)
     new, _ = algo.update(s.learner, cfg.learn, previous_state(cfg, s.x), s.z, s.u, s.v, o.cost, o.x, o.z, valid=mask)
-    learner = jax.tree.map(lambda a, b: jnp.where(active, a, b), new, s.learner)
-    return learner, jnp.broadcast_to(mask, (4,)), ~all_finite(learner)
+    learner = jax.tree.map(lambda a, b: jnp.where(on, a, b), new, s.learner)
+    return learner, jnp.broadcast_to(mask, (4,)), s.mode.learn & ~all_finite(learner)
 
 
 def previous_state(cfg: TrialConfig, x):
@@ -258,8 +288,8 @@ def _human(cfg: TrialConfig, s: TrialState, g: rollout.Gait, active):
     nets = {"actor": h.actor, "critic": h.critic}
     if cfg.human == "adaptive" and cfg.learn_enabled:
         # a skipped update (not active, no transition) leaves the weights as they are
-        nets = human_learner.update(nets, h.s, h.a, env_human.own_cost(sh), sh, h.have_prev & ok & active,
-                                    cfg.human_lr, cfg.human_gamma)
+        nets = human_learner.update(nets, h.s, h.a, env_human.own_cost(sh), sh,
+                                    h.have_prev & ok & active & s.mode.learn, cfg.human_lr, cfg.human_gamma)
     a = jnp.where(ok, env_human.policy(nets["actor"], sh), 0.0)
     imp, held = env_human.next_impedance(h.impedance, a, cfg.human_range, cfg.task.intact)
     new = env_human.Human(impedance=jnp.where(ok, imp, h.impedance), actor=nets["actor"], critic=nets["critic"],
@@ -275,7 +305,7 @@ def _reinit(cfg: TrialConfig, algo: Algorithm, learner, reinit, key, init_impeda
     return jax.tree.map(lambda a, b: jnp.where(reinit, a, b), init_learner(cfg, algo, key, init_impedance), learner)
 
 
-def _act(cfg: TrialConfig, algo: Algorithm, learner, o: Outcome, key, impedance):
+def _act(cfg: TrialConfig, algo: Algorithm, learner, o: Outcome, key, impedance, m: Mode | None = None):
     """Act: the greedy actions at (x, z), x in_band_scale on phases in the band (rule 4,
     "authors"), in impedance units, with exploration noise (not on phases in the band) ->
     (u, v) for the learner's next transition, network units (rule 6: the policy's after the
@@ -284,24 +314,29 @@ def _act(cfg: TrialConfig, algo: Algorithm, learner, o: Outcome, key, impedance)
     (learning) or to its recommendation (learning off), with the same actuator noise; `hold`
     applies nothing."""
     lc = cfg.learn
+    m = mode(**TRAIN) if m is None else m
     if cfg.hold:
         return jnp.zeros((4, 3)), jnp.zeros(4), jnp.zeros((4, 3))
+    when = lambda flag, a, b: jnp.where(flag, a, b)
     if algo.tuner:
-        target = algo.act(learner, lc) if cfg.learn_enabled else algo.recommend(learner, lc)
+        target = algo.recommend(learner, lc)
+        if cfg.learn_enabled:
+            target = when(m.learn, algo.act(learner, lc), target)
         u_imp = jnp.reshape(target - impedance, (4, 3))
         if cfg.explore:
-            u_imp = explore(key, u_imp, lc.action_bounds, o.in_band, lc.actuator_noise)
-        return network_units(u_imp, lc.action_bounds), jnp.zeros(4), u_imp
-    u, v = algo.act(learner, o.x, o.z)
-    if cfg.in_band_rule == "authors":  # a smaller action where the phase is in the band
-        u = jnp.where(o.in_band[:, None], cfg.in_band_scale * u, u)
-    u_imp = u * lc.action_bounds
-    if cfg.explore:
-        u_imp = explore(key, u_imp, lc.action_bounds, o.in_band, lc.actuator_noise)
-        v = explore_human(jax.random.fold_in(key, 1), v, o.in_band, lc.human_noise)
-    if lc.critic_action == "applied":  # the learner learns from the action applied, noise included
-        u = network_units(u_imp, lc.action_bounds)
-    return u, v, u_imp
+            u_imp = when(m.explore, explore(key, u_imp, lc.action_bounds, o.in_band, lc.actuator_noise), u_imp)
+        u, v = network_units(u_imp, lc.action_bounds), jnp.zeros(4)
+    else:
+        u, v = algo.act(learner, o.x, o.z)
+        if cfg.in_band_rule == "authors":  # a smaller action where the phase is in the band
+            u = jnp.where(o.in_band[:, None], cfg.in_band_scale * u, u)
+        u_imp = u * lc.action_bounds
+        if cfg.explore:
+            u_imp = when(m.explore, explore(key, u_imp, lc.action_bounds, o.in_band, lc.actuator_noise), u_imp)
+            v = when(m.explore, explore_human(jax.random.fold_in(key, 1), v, o.in_band, lc.human_noise), v)
+        if lc.critic_action == "applied":  # the learner learns from the action applied, noise included
+            u = network_units(u_imp, lc.action_bounds)
+    return tuple(when(m.hold, jnp.zeros_like(a), a) for a in (u, v, u_imp))
 
 
 def _record(s: TrialState, o: Outcome, learned, sf: Safety, u_imp, active, bad_net=None, held=0) -> Record:
@@ -366,6 +401,7 @@ def _next_state(s: TrialState, key, learner, o: Outcome, u, v, impedance, sf: Sa
         gait=clean,
         frozen=~active,
         human=jax.tree.map(keep, human, s.human),
+        mode=s.mode,
     )
 
 
@@ -391,11 +427,12 @@ def make_step(cfg: TrialConfig, algo: Algorithm, walker: model.Walker, frozen: b
         o = _observe(cfg, algo, s, g, offset)
         learner, learned, bad_net = _update(cfg, algo, s, o, active)
         human, held = _human(cfg, s, g, active)
-        sf = safety(cfg, g.status, g.valid, s.fail_streak, s.since_reset, s.quick_fails, bad_net)
+        sf = safety(cfg, g.status, g.valid, s.fail_streak, s.since_reset, s.quick_fails, bad_net,
+                    learning=s.mode.learn)
         learner = _reinit(cfg, algo, learner, sf.reinit & active, k_reinit, s.init_impedance)
-        u, v, u_imp = _act(cfg, algo, learner, o, k_explore, s.impedance)
+        u, v, u_imp = _act(cfg, algo, learner, o, k_explore, s.impedance, s.mode)
         impedance = next_impedance(cfg, s.impedance, s.init_impedance, u_imp, sf.reset)
-        conv = convergence(cfg, s.step, s.band_hist, s.converged_at, s.done, o.in_band, active)
+        conv = convergence(cfg, s.step, s.band_hist, s.converged_at, s.done, o.in_band, active, s.mode.stop)
         rec = _record(s, o, learned, sf, u_imp, active, bad_net, held)
         return _next_state(s, key, learner, o, u, v, impedance, sf, conv, active, clean, human), rec
 
@@ -420,25 +457,24 @@ def make_train(cfg: TrialConfig, algo: Algorithm, walker: model.Walker | None = 
 
 
 def evaluation_config(cfg: TrialConfig, steps: int = 100) -> TrialConfig:
-    """The evaluation pass: learned policy, no learning, no exploration or sensor noise."""
+    """The evaluation pass as a config of its own: learned policy, no learning, no exploration
+    or sensor noise (the switches of Mode EVALUATE, which the runs use: one program)."""
     return cfg.replace(steps=steps, learn_enabled=False, explore=False, sensor_noise=False, stop_on_convergence=False)
+
+
+def evaluation_start(cfg: TrialConfig, algo: Algorithm, trained: TrialState) -> TrialState:
+    """The evaluation pass's first state: the initial impedance again, with the trained
+    networks, the robot's and (adaptive) the human's as the trial left them, in Mode EVALUATE."""
+    s = init(cfg, algo, trained.key, trained.init_impedance, EVALUATE)
+    return s.replace(learner=trained.learner, human=s.human.replace(actor=trained.human.actor,
+                                                                   critic=trained.human.critic))
 
 
 def make_evaluate(cfg: TrialConfig, algo: Algorithm, walker: model.Walker | None = None, steps: int = 100):
     """evaluate(trained_state) -> records: restart from the initial impedance with the trained
-    networks and act greedily for `steps` gait cycles."""
-    walker = walker or model.load()
-    ecfg = evaluation_config(cfg, steps)
-    chunk = make_chunk(ecfg, algo, walker, steps)
-
-    def evaluate(trained: TrialState):
-        s = init(ecfg, algo, trained.key, trained.init_impedance)
-        # the trained networks, the robot's and (adaptive) the human's as the trial left them
-        s = s.replace(learner=trained.learner, human=s.human.replace(actor=trained.human.actor,
-                                                                     critic=trained.human.critic))
-        return chunk(s)[1]
-
-    return evaluate
+    networks and act greedily for `steps` gait cycles (the training step in Mode EVALUATE)."""
+    chunk = make_chunk(cfg, algo, walker or model.load(), steps)
+    return lambda trained: chunk(evaluation_start(cfg, algo, trained))[1]
 
 
 KEEP_WALKS = 10  # the kept-impedance check: walks at the kept impedance, with noise
@@ -457,18 +493,16 @@ def keep_config(cfg: TrialConfig, walks: int = KEEP_WALKS) -> TrialConfig:
     return cfg.replace(steps=walks, learn_enabled=False, explore=False, stop_on_convergence=False, hold=True)
 
 
+def keep_start(cfg: TrialConfig, algo: Algorithm, trained: TrialState) -> TrialState:
+    """The kept-impedance check's first state: the kept impedance (kept_impedance), the human
+    where the trial left it, in Mode KEEP."""
+    s = init(cfg, algo, jax.random.fold_in(trained.key, 7), kept_impedance(cfg, algo, trained), KEEP)
+    return s.replace(learner=trained.learner, human=trained.human)
+
+
 def make_keep_check(cfg: TrialConfig, algo: Algorithm, walker: model.Walker | None = None, walks: int = KEEP_WALKS):
-    """check(trained_state) -> records: the kept impedance (kept_impedance) walked `walks` times
-    with sensor noise and held there (a failing phase is reset to it); the human starts where
-    the trial left it and adapts as in training."""
-    walker = walker or model.load()
-    kcfg = keep_config(cfg, walks)
-    chunk = make_chunk(kcfg, algo, walker, walks)
-
-    def check(trained: TrialState):
-        kept = kept_impedance(cfg, algo, trained)
-        s = init(kcfg, algo, jax.random.fold_in(trained.key, 7), kept)
-        s = s.replace(learner=trained.learner, human=trained.human)
-        return chunk(s)[1]
-
-    return check
+    """check(trained_state) -> records: the kept impedance walked `walks` times with sensor
+    noise and held there (a failing phase is reset to it); the human starts where the trial
+    left it and acts as in training, without learning (the training step in Mode KEEP)."""
+    chunk = make_chunk(cfg, algo, walker or model.load(), walks)
+    return lambda trained: chunk(keep_start(cfg, algo, trained))[1]
