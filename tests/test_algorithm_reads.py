@@ -1,6 +1,8 @@
 """Each algorithm names the LearnConfig fields its trials read (`Algorithm.reads`), and a sweep
 refuses a grid key the chosen algorithm does not read: it would change nothing (issue #11:
 a grid on learn.lr_robot with algos = ["coma"] was accepted, and COMA reads coma_lr_robot)."""
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import pytest
@@ -32,8 +34,10 @@ def _traced_reads(cfg, algo, walker) -> set[str]:
 
 @pytest.mark.parametrize("name", sorted(registry.ALGORITHMS))
 def test_declared_reads_are_what_the_program_reads(name, walker):
-    """Declared = the union over the protocols of what the traced program reads."""
-    algo = registry.get(name)
+    """Declared = the union over the protocols of what the traced program reads. (dHDP's
+    w/human and wout/human share one program whose Mode.human is data, fixed per algorithm at
+    init; traced with the algorithm's own static choice, the program reads what its trials do.)"""
+    algo = dataclasses.replace(registry.get(name), human_switch=False)
     seen = set()
     for p in protocol.PROTOCOLS:
         seen |= _traced_reads(protocol.config(p).replace(steps=2), algo, walker)

@@ -111,12 +111,16 @@ def test_bad_weights_are_refused_by_name(tmp_path):
 
 def test_human_none_is_the_engine_before_it_bit_for_bit():
     """Records of all four learners under the default (human = none) against the landed engine's
-    (tests/data/records_human_none.npz, made at commit be5854b: 2 seeds x 2 rows x 12 steps)."""
+    (tests/data/records_human_none.npz, made at commit be5854b: 2 seeds x 2 rows x 12 steps):
+    every decision (status) the same, every value to rounding (issue 25 compiles the engine
+    with one vector code path per lane, which rounds some values in their last bit otherwise)."""
     ref = np.load(DATA / "records_human_none.npz")
     for algo in ("cmarl", "single", "coma", "maddpg"):
         rec = _train(algo).records
-        for k in ("impedance", "stage_cost", "score_cost", "u", "v", "status", "peak_err_deg", "step_si"):
-            np.testing.assert_array_equal(np.asarray(getattr(rec, k)), ref[f"{algo}/{k}"], err_msg=f"{algo} {k}")
+        np.testing.assert_array_equal(np.asarray(rec.status), ref[f"{algo}/status"], err_msg=f"{algo} status")
+        for k in ("impedance", "stage_cost", "score_cost", "u", "v", "peak_err_deg", "step_si"):
+            np.testing.assert_allclose(np.asarray(getattr(rec, k)), ref[f"{algo}/{k}"], rtol=1e-9, atol=1e-12,
+                                       err_msg=f"{algo} {k}")
         np.testing.assert_array_equal(np.asarray(rec.intact_impedance), np.broadcast_to(fsic.TARGET, (4, 12, 12)))
 
 

@@ -33,7 +33,7 @@ def stub(u=0.5, v=0.3, updated=7.0):
     `updated` (NaN: an update that blew up) when it may train any phase (valid); fresh weights
     are uniform draws from the key."""
     return dataclasses.replace(
-        registry.get("cmarl"), name="stub",
+        registry.get("cmarl"), name="stub", human_switch=False,
         init=lambda key, cfg: {"w": jax.random.uniform(key, (3,))},
         act=lambda st, x, z: (jnp.full((4, 3), u), jnp.full(4, v)),
         update=lambda st, cfg, x, z, u, v, U, xn, zn, valid=True: (

@@ -43,9 +43,10 @@ def stage_cost(cfg, x, u, v, lam_intact, use_human: bool = True):
     """Paper eq. 7 per phase -> U (...). Without the human, v and the h-term are dropped
     (R_v = mu = 0): the wout/human learner's cost."""
     U = robot_cost(cfg, x, u)
-    if not use_human:
+    if use_human is False:
         return U
-    return U + cfg.R_v * v**2 + cfg.mu * h_term(cfg, v, lam_intact) ** 2
+    with_human = U + cfg.R_v * v**2 + cfg.mu * h_term(cfg, v, lam_intact) ** 2
+    return with_human if use_human is True else jnp.where(use_human, with_human, U)  # traced: Mode.human
 
 
 def cost_parts(cfg, x, u, v, lam_intact):

@@ -92,9 +92,21 @@ def _q(critic, x, v, u, act=jnp.tanh, linear_input_grad: bool = False):
     return nets.critic_apply(critic, x, v, u, act)
 
 
-def _human_action(human, z, use_human: bool, act=jnp.tanh):
-    """pi_v(z) for one phase, or 0 for the learner without the human (use_human is static)."""
-    return nets.actor_apply(human, z, act)[0] if use_human else jnp.zeros(())
+def _if_human(use_human, a):
+    """a where the learner models the human, else zeros. use_human: a Python bool, or a traced
+    one (the trial's Mode.human, so that w/human and wout/human are one compiled program)."""
+    if use_human is True:
+        return a
+    if use_human is False:
+        return jnp.zeros_like(a)
+    return jnp.where(use_human, a, jnp.zeros_like(a))
+
+
+def _human_action(human, z, use_human, act=jnp.tanh):
+    """pi_v(z) for one phase, or 0 for the learner without the human."""
+    if use_human is False:
+        return jnp.zeros(())
+    return _if_human(use_human, nets.actor_apply(human, z, act)[0])
 
 
 def act(state: DHDPState, x, z, use_human: bool = True):
@@ -118,8 +130,7 @@ def td_error(critic, robot, human, cfg: DHDPConfig, x, v, u, U, x_next, z_next,
     v_next = _human_action(human, z_next, use_human, f)
     q_next = _q(tc, x_next, v_next, nets.actor_apply(robot, x_next, f), f)
     target = lax.stop_gradient(U + cfg.gamma * (1.0 - terminal) * q_next)
-    v = v if use_human else jnp.zeros(())
-    return target - _q(critic, x, v, u, f)
+    return target - _q(critic, x, _if_human(use_human, jnp.asarray(v, float)), u, f)
 
 
 def critic_loss(critic, robot, human, cfg, x, v, u, U, x_next, z_next, terminal=False,
@@ -216,8 +227,8 @@ def update(state: DHDPState, cfg: DHDPConfig, x, z, u, v, U, x_next, z_next, val
     """
     n = N_PHASES
     v = jnp.broadcast_to(jnp.asarray(v, float), (n,))
-    if not use_human:  # v and z are not read: a NaN there is no reason to skip
-        v, z, z_next = jnp.zeros(n), jnp.zeros(nets.N_Z), jnp.zeros(nets.N_Z)
+    # without the human, v and z are not read: a NaN there is no reason to skip
+    v, z, z_next = (_if_human(use_human, jnp.asarray(a, float)) for a in (v, z, z_next))
     ok = jnp.broadcast_to(jnp.asarray(valid, bool), (n,))
     for a in (x, z, u, v, U, x_next, z_next):
         ok = ok & _rows_finite(a, n)

@@ -47,6 +47,9 @@ class Algorithm:
     # impedance to walk, update(state, cfg, walked, cost, valid), recommend(state, cfg) what it keeps
     tuner: bool = False
     recommend: Callable | None = None
+    # act, update and cost take use_human= (the trial passes its traced Mode.human): the
+    # algorithms that differ only in it (dHDP w/ and wout/human) compile to one program
+    human_switch: bool = False
 
 
 # what every trial reads whatever the learner: the cost weights on the robot's terms, the
@@ -80,6 +83,7 @@ def _dhdp(name: str, use_human: bool, description: str) -> Algorithm:
         uses_human=use_human,
         description=description,
         reads=READS[name],
+        human_switch=True,
     )
 
 

@@ -53,6 +53,15 @@ class Mode:
     noise: jnp.ndarray  # bool: sensor noise on the measured gait
     stop: jnp.ndarray  # bool: a converged trial stops (stop_on_convergence)
     hold: jnp.ndarray  # bool: no action is applied (the kept-impedance check)
+    # bool: the robot's learner models the human (Algorithm.uses_human), traced where the
+    # algorithm has a human_switch: cmarl and single are then one program
+    human: jnp.ndarray
+
+
+def _human_args(algo: Algorithm, s) -> dict:
+    """use_human= for the algorithm's act, update and cost: the state's traced Mode.human where
+    it takes one (Algorithm.human_switch), else nothing (its own static choice)."""
+    return {"use_human": s.mode.human} if algo.human_switch else {}
 
 
 # NumPy, not jnp: a module first imported inside a trace must not hold traced constants
@@ -61,8 +70,8 @@ EVALUATE = dict(learn=False, explore=False, noise=False, stop=False, hold=False)
 KEEP = dict(learn=False, explore=False, noise=True, stop=False, hold=True)  # keep_config's switches
 
 
-def mode(**flags) -> Mode:
-    return Mode(**{k: jnp.asarray(np.bool_(v)) for k, v in flags.items()})
+def mode(human: bool = True, **flags) -> Mode:
+    return Mode(human=jnp.asarray(np.bool_(human)), **{k: jnp.asarray(np.bool_(v)) for k, v in flags.items()})
 
 
 @struct.dataclass
@@ -175,14 +184,14 @@ def init(cfg: TrialConfig, algo: Algorithm, key, init_impedance, flags: dict = T
         gait=jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), rollout.gait_shape(cfg.sim)),
         frozen=jnp.zeros((), bool),
         human=env_human.init(human_weights(cfg), cfg.task.intact),
-        mode=mode(**flags),
+        mode=mode(algo.uses_human, **flags),
     )
 
 
-def human_offset(cfg: TrialConfig, algo: Algorithm, v):
+def human_offset(cfg: TrialConfig, algo: Algorithm, v, s=None):
     """The step-length offset (m) the walker's human channel receives: the phases' human
     actions averaged under human_model "hip_swing", nothing under "none" (rule 1)."""
-    return env_observe.human_offset(cfg, v, algo.uses_human)
+    return env_observe.human_offset(cfg, v, s.mode.human if s is not None and algo.human_switch else algo.uses_human)
 
 
 class Convergence(NamedTuple):
@@ -224,7 +233,7 @@ def _evaluate(cfg: TrialConfig, algo: Algorithm, walker: model.Walker | None, s:
     """Evaluate: one gait cycle of the walker at s.impedance with the human offset of s.v (rule
     1), sensor noise drawn from key when cfg.sensor_noise -> (gait, noise-free gait, offset).
     walker None: no walk, the noise-free gait is s.gait (a frozen trial's, make_step(frozen=True))."""
-    offset = human_offset(cfg, algo, s.v)
+    offset = human_offset(cfg, algo, s.v, s)
     intact = None if cfg.human == "none" else s.human.impedance
     clean = s.gait if walker is None else rollout.clean_features(
         cfg.sim, rollout.simulate(walker, cfg.sim, cfg.task, s.impedance, offset, intact))
@@ -240,7 +249,7 @@ def _observe(cfg: TrialConfig, algo: Algorithm, s: TrialState, g: rollout.Gait, 
     the learner consumes it, the score (rule 8) and the phases in the band (rule 4)."""
     f, x, z = observe(cfg, g)
     lam_i = g.intact.step
-    U = algo.cost(cfg.learn, f, s.u, s.v, lam_i)  # (4,) or a dict of parts with the shared "total"
+    U = algo.cost(cfg.learn, f, s.u, s.v, lam_i, **_human_args(algo, s))  # (4,) or a dict of parts with the shared "total"
     U_total = cost.total(U)
     score = cost.score_cost(cfg.score, cfg.learn, f, s.u, U_total)
     return Outcome(g, offset, x, z, U, U_total, score, band_status(cfg, g.status, lam_i) == 1)
@@ -258,7 +267,8 @@ def _update(cfg: TrialConfig, algo: Algorithm, s: TrialState, o: Outcome, active
         new = jax.tree.map(lambda a, b: jnp.where(s.mode.learn, a, b), new, s.learner)
         return new, jnp.broadcast_to(on, (4,)), s.mode.learn & ~all_finite(new)
     mask = learn_mask(cfg, o.gait.status, o.gait.valid & s.have_prev & on)
-    new, _ = algo.update(s.learner, cfg.learn, previous_state(cfg, s.x), s.z, s.u, s.v, o.cost, o.x, o.z, valid=mask)
+    new, _ = algo.update(s.learner, cfg.learn, previous_state(cfg, s.x), s.z, s.u, s.v, o.cost, o.x, o.z, valid=mask,
+                         **_human_args(algo, s))
     learner = jax.tree.map(lambda a, b: jnp.where(on, a, b), new, s.learner)
     return learner, jnp.broadcast_to(mask, (4,)), s.mode.learn & ~all_finite(learner)
 
@@ -314,7 +324,7 @@ def _act(cfg: TrialConfig, algo: Algorithm, learner, o: Outcome, key, impedance,
     (learning) or to its recommendation (learning off), with the same actuator noise; `hold`
     applies nothing."""
     lc = cfg.learn
-    m = mode(**TRAIN) if m is None else m
+    m = mode(algo.uses_human, **TRAIN) if m is None else m
     if cfg.hold:
         return jnp.zeros((4, 3)), jnp.zeros(4), jnp.zeros((4, 3))
     when = lambda flag, a, b: jnp.where(flag, a, b)
@@ -327,7 +337,7 @@ def _act(cfg: TrialConfig, algo: Algorithm, learner, o: Outcome, key, impedance,
             u_imp = when(m.explore, explore(key, u_imp, lc.action_bounds, o.in_band, lc.actuator_noise), u_imp)
         u, v = network_units(u_imp, lc.action_bounds), jnp.zeros(4)
     else:
-        u, v = algo.act(learner, o.x, o.z)
+        u, v = algo.act(learner, o.x, o.z, **({"use_human": m.human} if algo.human_switch else {}))
         if cfg.in_band_rule == "authors":  # a smaller action where the phase is in the band
             u = jnp.where(o.in_band[:, None], cfg.in_band_scale * u, u)
         u_imp = u * lc.action_bounds
