@@ -18,6 +18,9 @@ Measured, in this order and never concurrently:
      --peer-rounds (3) timed rounds of --peer-evals evaluations each (by default about 4 s
      worth per round, at least 32).
 Impedances: fsic.TARGET perturbed uniformly by +-5 % (fixed seed), the same rows for all.
+Compile options: the engine's (`hpcjax.run.engine.compiler_options()`: one vector code path per
+lane, what every trial runs with), or XLA's defaults with `--xla-options default`; the JSON's
+`compiler_options` says which.
 `ratio_vs_peer` = best JAX evals/s (any batch size, 1 or 2 devices) / peer evals/s.
 `peak_rss_mb` is the peak resident memory of the main (single-device JAX) process.
 
@@ -58,6 +61,7 @@ SPREAD = 0.05
 PEER_TARGET_S = 4.0  # per round
 PEER_MIN_EVALS = 32
 PEER_ROUNDS = 3
+OPTIONS_ENV = "HPCJAX_BENCH_XLA_OPTIONS"  # "default": XLA's own compile options (the 2-device child inherits it)
 
 
 def impedances(n: int, seed: int = SEED, spread: float = SPREAD):
@@ -123,6 +127,11 @@ def jax_bench(batches, repeats: int, devices: int = 1, backend: str = "analytic"
     from hpcjax.env import rollout
     from hpcjax.sim import model, tasks
 
+    from hpcjax.run import engine
+
+    # the options every trial's programs compile with (engine.CPU_COMPILER_OPTIONS: one vector
+    # code path per lane), or XLA's defaults with --xla-options default (its A/B)
+    opts = {} if os.environ.get(OPTIONS_ENV) == "default" else engine.compiler_options()
     w = model.load()
     cfg = rollout.SimConfig(backend=backend)
     task = tasks.get("level")
@@ -148,7 +157,7 @@ def jax_bench(batches, repeats: int, devices: int = 1, backend: str = "analytic"
         # a fresh function per batch size: nothing traced or compiled before is reused
         fn = jax.jit(jax.vmap(lambda imp: rollout.evaluate(w, cfg, task, imp)))
         t0 = time.perf_counter()
-        compiled = fn.lower(x).compile()
+        compiled = fn.lower(x).compile(opts)
         t1 = time.perf_counter()
         g = jax.block_until_ready(compiled(x))
         t2 = time.perf_counter()
@@ -164,6 +173,7 @@ def jax_bench(batches, repeats: int, devices: int = 1, backend: str = "analytic"
         out["evals_per_s"][k] = b / best
         out["valid_frac"][k] = float(np.mean(np.asarray(g.valid)))
     out["device"] = device
+    out["compiler_options"] = opts
     out["peak_rss_mb"] = peak_rss_mb(hwm=devices > 1)
     out["jax_version"] = jax.__version__
     out["backend"] = backend
@@ -321,8 +331,12 @@ def main(argv=None):
     ap.add_argument("--backends", type=parse_backends, default=["analytic", "mjx"], help="simulator backends to measure, in order")
     ap.add_argument("--mjx-batches", type=parse_batches, default=None, help="batch sizes for the mjx backend (default: --batches)")
     ap.add_argument("--png", default=None, help="write the scaling figure here (default without --json: benchmarks/rollout_scaling.png)")
+    ap.add_argument("--xla-options", choices=("engine", "default"), default="engine",
+                    help="compile options: the engine's (what trials run with, default) or XLA's defaults")
     ap.add_argument("--devices", type=int, default=1, help=argparse.SUPPRESS)  # internal: the 2-device child
     a = ap.parse_args(argv)
+    if a.xla_options == "default":
+        os.environ[OPTIONS_ENV] = "default"
     plan = {b: (a.mjx_batches or a.batches) if b == "mjx" else a.batches for b in a.backends}
 
     if not a.cache:

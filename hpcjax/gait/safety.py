@@ -39,8 +39,7 @@ def rounded_sum(a, b):
     """a + b with a and b each rounded on its own, whatever program it is compiled into.
 
     XLA on CPU contracts a multiply feeding an add into one fused multiply-add where it can;
-    when both operands are products, which one it fuses depends on the program around it (the
-    same trial's phase cost differed in its last bit between a 1- and a 2-device run). The
+    when both operands are products, which one it fuses depends on the program around it. The
     selects (never taken: each is NaN only where the sum is) hide the products from the add."""
     return jnp.where(jnp.isnan(b), b, a) + jnp.where(jnp.isnan(a), a, b)
 
@@ -48,8 +47,10 @@ def rounded_sum(a, b):
 def phase_cost(b: Bounds, dp_deg, dd):
     """0.8 tanh(|dP| w_P)^2 + 0.2 tanh(|dD| w_D)^2 with w = atanh(sqrt(0.95))/bound; 1 on failure."""
     w = math.atanh(math.sqrt(0.95))
-    c = rounded_sum(0.8 * jnp.tanh(jnp.abs(dp_deg) * w / b.fail_peak_deg) ** 2,
-                    0.2 * jnp.tanh(jnp.abs(dd) * w / b.fail_duration) ** 2)
+    # the scales first (NumPy where the bounds are constants): XLA rewrote |dP| w / bound as
+    # |dP| (w / bound) in a 2-device program and not in a 1-device one, a last-bit difference
+    w_p, w_d = w / b.fail_peak_deg, w / b.fail_duration
+    c = rounded_sum(0.8 * jnp.tanh(jnp.abs(dp_deg) * w_p) ** 2, 0.2 * jnp.tanh(jnp.abs(dd) * w_d) ** 2)
     return jnp.where(status(b, dp_deg, dd) == -1, 1.0, jnp.nan_to_num(c, nan=1.0))
 
 

@@ -205,7 +205,10 @@ def animate(path, traces, labels, slope: float = 0.0, fps: float = 20.0, speed: 
                     art.axes.draw_artist(art)
                 w, h = canvas.get_width_height(physical=True)
                 rgb = Image.frombuffer("RGBA", (w, h), bytes(canvas.buffer_rgba())).convert("RGB")
-                images.append(rgb.quantize(colors=128, method=Image.Quantize.MEDIANCUT))
+                # one palette, the first frame's (the legend holds every colour drawn later):
+                # a median cut per frame took half the report's time
+                images.append(rgb.quantize(colors=128, method=Image.Quantize.MEDIANCUT) if not images
+                              else rgb.quantize(palette=images[0], dither=Image.Dither.NONE))
             import io as _io
 
             from hpcjax.io import atomic_write_bytes

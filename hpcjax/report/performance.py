@@ -1,0 +1,105 @@
+"""The performance page's measured tables, from the runs' own files: the cold `reproduce`
+runs' reproduce.json (where the time goes: compiling, walking, the report) and
+benchmarks/rollout.py's JSON (evals/s with the engine's compile options and with XLA's).
+
+    python -m hpcjax.report.performance --reproduce LABEL=RUN/reproduce.json ... \\
+        [--rollout LABEL=rollout.json ...] [--out docs/results] [--docs .]
+
+writes performance.json (the numbers taken from those files, with each file's commit) and
+compile_table.md / rollout_table.md beside it, then refreshes the docs blocks that show them.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from hpcjax import io
+
+
+def reproduce_row(label: str, r: dict) -> dict:
+    """One cold reproduce run: wall, studies, compile (its groups' programs), walking, report."""
+    studies = r["studies"].values()
+    runs = [s["run"] for s in studies if not s.get("skipped")]
+    compiled = [v for run in runs for v in run["compiled"].values()]
+    prov = r.get("provenance", {})
+    return {"label": label, "commit": prov.get("git_commit", "")[:7], "dirty": bool(prov.get("git_dirty")),
+            "protocol": Path(r["protocol"]).name, "total_s": r["total_s"], "studies_s": r["studies_s"],
+            "report_s": r["report_s"], "compile_s": sum(run["compile_s"] for run in runs),
+            "programs": len(compiled), "from_cache": sum(bool(v["from_cache"]) for v in compiled),
+            "walk_s": sum(run["run_s"] + run["eval_s"] for run in runs)}
+
+
+def rollout_row(label: str, r: dict) -> dict:
+    two = r.get("evals_per_s_2dev", {})
+    mjx = r.get("mjx", {}).get("evals_per_s", {})
+    return {"label": label, "options": r.get("compiler_options", {}), "cpu": r.get("cpu", ""),
+            "evals_per_s": r["evals_per_s"], "evals_per_s_2dev": two, "mjx_evals_per_s": mjx,
+            "peer_evals_per_s": r.get("peer_evals_per_s"), "ratio_vs_peer": r.get("ratio_vs_peer"),
+            "mjx_vs_analytic": r.get("mjx_vs_analytic")}
+
+
+def compile_table(rows: list[dict]) -> str:
+    head = ("| run | commit | protocol | total s | studies s | compile s | programs (from cache) | "
+            "walking + passes s | tables and figures s |\n|---|---|---|---|---|---|---|---|---|\n")
+    line = ("| {label} | `{commit}`{d} | {protocol} | **{total_s:.1f}** | {studies_s:.1f} | {compile_s:.1f} "
+            "({share:.0%}) | {programs} ({from_cache}) | {walk_s:.1f} | {report_s:.1f} |\n")
+    return head + "".join(line.format(**r, d=" (dirty)" if r["dirty"] else "", share=r["compile_s"] / r["total_s"])
+                          for r in rows)
+
+
+def rollout_table(rows: list[dict]) -> str:
+    batches = sorted({b for r in rows for b in r["evals_per_s"]}, key=int)
+    head = "| evals/s | " + " | ".join(f"batch {b}" for b in batches) + " | best / peer |\n"
+    head += "|---" * (len(batches) + 2) + "|\n"
+    fmt = lambda d, b: f"{d[b]:.0f}" if b in d else "—"
+    out = []
+    for r in rows:
+        for key, what in (("evals_per_s", "1 host device"), ("evals_per_s_2dev", "2 host devices"),
+                          ("mjx_evals_per_s", "MJX, 1 host device")):
+            if r[key]:
+                ratio = f"{r['ratio_vs_peer']:.1f}× (peer {r['peer_evals_per_s']:.1f})" if key == "evals_per_s" and \
+                    r["ratio_vs_peer"] else ""
+                out.append(f"| {r['label']}, {what} | " + " | ".join(fmt(r[key], b) for b in batches) + f" | {ratio} |\n")
+    return head + "".join(out)
+
+
+def _pairs(items: list[str]) -> list[tuple[str, Path]]:
+    out = []
+    for item in items:
+        if "=" not in item:
+            raise SystemExit(f"expected LABEL=PATH, got {item!r}")
+        label, path = item.split("=", 1)
+        out.append((label, Path(path)))
+    return out
+
+
+def main(argv=None) -> int:
+    from hpcjax.report import readme
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--reproduce", action="append", default=[], metavar="LABEL=PATH")
+    ap.add_argument("--rollout", action="append", default=[], metavar="LABEL=PATH")
+    ap.add_argument("--out", default="docs/results")
+    ap.add_argument("--docs", default=".", help=readme.DOCS_HELP)
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    data = {"reproduce": [reproduce_row(k, json.loads(p.read_text())) for k, p in _pairs(a.reproduce)],
+            "rollout": [rollout_row(k, json.loads(p.read_text())) for k, p in _pairs(a.rollout)]}
+    io.atomic_write_text(out / "performance.json", json.dumps(data, indent=1) + "\n")
+    written = {}
+    if data["reproduce"]:
+        written["compile_table.md"] = compile_table(data["reproduce"])
+    if data["rollout"]:
+        written["rollout_table.md"] = rollout_table(data["rollout"])
+    for name, text in written.items():
+        io.atomic_write_text(out / name, text)
+        print(f"wrote {out / name}")
+    if a.docs:
+        for name, text in written.items():
+            readme.fill_docs(Path(a.docs), f"{out.as_posix()}/{name}", text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
