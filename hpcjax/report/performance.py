@@ -69,7 +69,9 @@ def _pairs(items: list[str]) -> list[tuple[str, Path]]:
     for item in items:
         if "=" not in item:
             raise SystemExit(f"expected LABEL=PATH, got {item!r}")
-        label, path = item.split("=", 1)
+        label, _, path = item.rpartition("=")  # a label may hold "=", a path does not
+        if not Path(path).is_file():
+            raise SystemExit(f"{label}: no such file {path}")
         out.append((label, Path(path)))
     return out
 

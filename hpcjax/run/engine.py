@@ -7,7 +7,11 @@ Each program is a shard_map of the per-trial vmap: every device runs the vmap ov
 block of trials with no collective. (A plain jit of the vmap would make the SPMD partitioner
 all-reduce the predicate of every batched while loop, e.g. dHDP's epoch loop, across all
 devices and hosts once per iteration.) A lane's result does not depend on its neighbours.
-The trial axis is padded to a multiple of the devices; padded lanes are dropped.
+The trial axis is padded to a multiple of the devices; padded lanes are dropped. Every program
+is compiled with `compiler_options()` (one vector code path per lane), so a trial's records do
+not depend on its batch, its lane or the device count. The evaluation pass and the
+kept-impedance check run the learning chunk itself, from their own first states in their own
+traced mode (trial.Mode): one program per algorithm walks.
 
 Compaction (TrialConfig.compact, default on; see its comment): a converged trial (done, stop_on_convergence)
 keeps its impedance and human action, so from its first step done on it is `frozen` and its

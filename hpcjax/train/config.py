@@ -83,12 +83,9 @@ class TrialConfig:
                           check=count(MAX_WINDOW))
     stop_on_convergence: bool = field(True, doc="a converged trial stops learning and keeps its impedance",
                                       check=FLAG, static=True)
-    # The tests find the same bits on and off for batches of up to 32 lanes, but two full
-    # reproductions (160 trials, 2 devices) whose walking batches went 160 -> 64 -> 16 and
-    # 160 -> 64 gave different records for the study that differed: at that size a result
-    # depends on the batch layout, as it does on the device count (README, "converged trials");
-    # the cost policy's layout is a function of the run's counts, so a re-run or a resume
-    # reproduces it bit for bit
+    # Records are the same bit for bit on and off: a trial's bits do not depend on the batch it
+    # walks in, its lane or the device count (run.engine.CPU_COMPILER_OPTIONS;
+    # tests/test_trial_bits.py: 8 trials alone, in a compacted batch of 160, on 2 devices)
     compact: bool = field(True, doc="a converged trial stops walking, its later records replayed from the gait it "
                           "keeps (hpcjax.run.engine)", check=FLAG, static=True)
     # on the 2-core machine a cold compile, 13-15 s, buys about 15,000 lane-steps
