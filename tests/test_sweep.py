@@ -362,8 +362,13 @@ def test_sigkill_mid_sweep_resumes_to_the_same_table(spec_files, single, tmp_pat
     first, second = timing[GROUPS[0]]["timing"]["0"], timing[GROUPS[1]]["timing"]["0"]
     assert first["run_id"] != second["run_id"]  # the finished group was not recomputed
     assert second["resumed_from_step"] > 0
-    # the resumed process compiled nothing itself: both programs came from the persistent cache
-    assert second["compiled"]["chunk"]["from_cache"] and second["compiled"]["evaluate"]["from_cache"]
+    # the resumed process compiled nothing expensive itself: the one program that walks (the
+    # learning chunk, which the evaluation pass runs too) came from the persistent cache; what
+    # it may have compiled are the small ones that JAX's cache can skip (its 1 s minimum): the
+    # initial state, the passes' first states and the records buffer update
+    assert second["compiled"]["chunk"]["from_cache"]
+    assert {k for k, v in second["compiled"].items() if not v["from_cache"]} <= {"init", "evaluate", "put"}, \
+        second["compiled"]
 
 
 def test_finished_sweep_is_left_alone_and_resume_must_match(spec_files, single, tmp_path, capsys):
