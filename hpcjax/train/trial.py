@@ -58,10 +58,10 @@ class Mode:
     human: jnp.ndarray
 
 
-def _human_args(algo: Algorithm, s) -> dict:
-    """use_human= for the algorithm's act, update and cost: the state's traced Mode.human where
-    it takes one (Algorithm.human_switch), else nothing (its own static choice)."""
-    return {"use_human": s.mode.human} if algo.human_switch else {}
+def _human_args(algo: Algorithm, m: Mode) -> dict:
+    """use_human= for the algorithm's act, update and cost: the traced Mode.human where it takes
+    one (Algorithm.human_switch), else nothing (its own static choice)."""
+    return {"use_human": m.human} if algo.human_switch else {}
 
 
 # NumPy, not jnp: a module first imported inside a trace must not hold traced constants
@@ -249,7 +249,7 @@ def _observe(cfg: TrialConfig, algo: Algorithm, s: TrialState, g: rollout.Gait, 
     the learner consumes it, the score (rule 8) and the phases in the band (rule 4)."""
     f, x, z = observe(cfg, g)
     lam_i = g.intact.step
-    U = algo.cost(cfg.learn, f, s.u, s.v, lam_i, **_human_args(algo, s))  # (4,) or a dict of parts with the shared "total"
+    U = algo.cost(cfg.learn, f, s.u, s.v, lam_i, **_human_args(algo, s.mode))  # (4,) or a dict of parts with the shared "total"
     U_total = cost.total(U)
     score = cost.score_cost(cfg.score, cfg.learn, f, s.u, U_total)
     return Outcome(g, offset, x, z, U, U_total, score, band_status(cfg, g.status, lam_i) == 1)
@@ -268,7 +268,7 @@ def _update(cfg: TrialConfig, algo: Algorithm, s: TrialState, o: Outcome, active
         return new, jnp.broadcast_to(on, (4,)), s.mode.learn & ~all_finite(new)
     mask = learn_mask(cfg, o.gait.status, o.gait.valid & s.have_prev & on)
     new, _ = algo.update(s.learner, cfg.learn, previous_state(cfg, s.x), s.z, s.u, s.v, o.cost, o.x, o.z, valid=mask,
-                         **_human_args(algo, s))
+                         **_human_args(algo, s.mode))
     learner = jax.tree.map(lambda a, b: jnp.where(on, a, b), new, s.learner)
     return learner, jnp.broadcast_to(mask, (4,)), s.mode.learn & ~all_finite(learner)
 
@@ -337,7 +337,7 @@ def _act(cfg: TrialConfig, algo: Algorithm, learner, o: Outcome, key, impedance,
             u_imp = when(m.explore, explore(key, u_imp, lc.action_bounds, o.in_band, lc.actuator_noise), u_imp)
         u, v = network_units(u_imp, lc.action_bounds), jnp.zeros(4)
     else:
-        u, v = algo.act(learner, o.x, o.z, **({"use_human": m.human} if algo.human_switch else {}))
+        u, v = algo.act(learner, o.x, o.z, **_human_args(algo, m))
         if cfg.in_band_rule == "authors":  # a smaller action where the phase is in the band
             u = jnp.where(o.in_band[:, None], cfg.in_band_scale * u, u)
         u_imp = u * lc.action_bounds
