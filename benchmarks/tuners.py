@@ -20,7 +20,7 @@ import os
 import sys
 from pathlib import Path
 
-ALGOS = ("cmarl", "single", "coma", "maddpg", "cmaes", "random", "coord", "oneplusone")
+ALGOS = ("cmarl", "single", "coma", "maddpg", "cmaes", "random", "coord", "oneplusone", "bo")
 
 
 def main(argv=None) -> int:

@@ -23,7 +23,7 @@ from hpcjax.train import protocol, trial
 # outside the quick tier (-m "not slow"): CMA-ES and random search through the runner and the CLI
 pytestmark = pytest.mark.slow
 
-TUNERS = ("cmaes", "random", "coord", "oneplusone")
+TUNERS = ("cmaes", "random", "coord", "oneplusone", "bo")
 CFG = LearnConfig()
 START = jnp.asarray(np.loadtxt(ref.PM10, delimiter=",", skiprows=1)[0])
 TARGET = jnp.asarray(fsic.TARGET)
@@ -93,6 +93,42 @@ def test_one_plus_one_es_descends_the_quadratic_and_follows_the_fifth_rule():
     assert float(down.sigma) == pytest.approx(CFG.es_sigma * np.exp(-0.2 / 7))
     same = es.update(st, CFG, START, {"walk": jnp.zeros(4)}, False)  # an invalid walk changes nothing
     assert jax.tree.all(jax.tree.map(lambda a, b: bool(jnp.all(a == b)), same, st))
+
+
+def test_bayesian_optimisation_descends_the_quadratic_and_holds_its_window():
+    """From 2.4 bounds away BO's best walk costs under a sixth of the start's after 80 walks (radius
+    0.5) and never rises; its Gaussian process holds the last bo_window walks (a ring buffer), its
+    posterior interpolates what it holds and is the prior far from every walk; its factor is the
+    Cholesky factor; the next candidate is chosen in update and act reads it."""
+    from hpcjax.learn import bayes_opt as bo
+
+    global CFG
+    cfg, CFG = CFG, LearnConfig(bo_radius=0.5)
+    try:
+        s, c = _tune("bo", 80)
+    finally:
+        CFG = cfg
+    c = np.asarray(c)
+    assert c[-1] < float(tuner.scalar(quadratic(START))) / 6 and np.all(np.diff(c) <= 0)
+    w = CFG.bo_window
+    assert bool(s.filled.all()) and int(s.slot) == 81 % w and int(s.walks) == 81
+    mean, sd = bo.posterior(s, CFG, s.X)
+    _, sd_far = bo.posterior(s, CFG, s.X[:1] + 50.0)
+    assert float(sd_far[0]) == pytest.approx(1.0) and np.all(np.asarray(sd) < 0.6)
+    y = np.asarray((s.F - s.F.mean()) / s.F.std())  # the held walks' standardised log costs
+    assert np.corrcoef(np.asarray(mean), y)[0, 1] > 0.9
+    a = np.cov(np.random.default_rng(0).normal(size=(12, 40))) + 0.1 * np.eye(12)
+    np.testing.assert_allclose(np.asarray(bo.cholesky(jnp.asarray(a))), np.linalg.cholesky(a), rtol=0, atol=1e-14)
+    b = np.random.default_rng(1).normal(size=(12, 3))
+    L = np.linalg.cholesky(a)
+    np.testing.assert_allclose(np.asarray(bo.solve_lower(jnp.asarray(L), jnp.asarray(b))), np.linalg.solve(L, b),
+                               rtol=0, atol=1e-12)
+    assert np.array_equal(np.asarray(bo.act(s, CFG)), np.asarray(tuner.to_impedance(CFG, s.start, s.next)))
+    st = bo.init(jax.random.PRNGKey(0), CFG, START)
+    same = bo.update(st, CFG, START, quadratic(START), False)  # an invalid walk changes nothing
+    assert jax.tree.all(jax.tree.map(lambda a, b: bool(jnp.all(a == b)), same, st))
+    fell = bo.update(st, CFG, START, {"walk": jnp.full(4, jnp.nan)}, True)  # a fall counts as the cap
+    assert float(fell.F[0]) == pytest.approx(np.log1p(bo.COST_CAP)) and bool(jnp.all(jnp.isfinite(fell.next)))
 
 
 def test_the_walk_counter_counts_lambda_walks_per_generation():

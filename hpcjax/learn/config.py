@@ -102,7 +102,7 @@ class LearnConfig:
     pred_forget: float = field(0.98, doc="cmarl_pred: forgetting factor of the human estimator's least squares",
                                check=OPEN_UNIT)
 
-    # ---- black-box tuners (hpcjax.learn.tuner; cmaes, random_search, coordinate, one_plus_one) ----
+    # ---- black-box tuners (hpcjax.learn.tuner; cmaes, random_search, coordinate, one_plus_one, bayes_opt) ----
     # a tuner's coordinates: one unit per parameter = one action bound, from the initial
     # impedance; a generation's (lambda, 12) candidates are per trial, in every checkpoint
     # (the +-10 % starts lie a few away)
@@ -116,4 +116,14 @@ class LearnConfig:
     coord_shrink: float = field(0.5, doc="coordinate descent: a knob's step after both ways failed, times this",
                                 check=OPEN_UNIT)
     es_sigma: float = field(1.0, doc="(1+1)-ES: initial step size, action bounds (then the 1/5th success rule)",
+                            check=upto(100.0))
+    bo_window: int = field(64, doc="Bayesian optimisation: walks the Gaussian process holds (the latest)",
+                           check=count(1024, lo=2), static=True)
+    bo_lengthscale: float = field(2.0, doc="Bayesian optimisation: the Matern-5/2 kernel's length scale, action bounds",
+                                  check=upto(100.0))
+    bo_kappa: float = field(2.0, doc="Bayesian optimisation: the acquisition, lower confidence bound mean - kappa x sd",
+                            check=upto(100.0, lo_open=False))
+    bo_radius: float = field(1.0, doc="Bayesian optimisation: candidates' spread around the best walk, action bounds",
+                             check=upto(100.0))
+    bo_noise: float = field(0.1, doc="Bayesian optimisation: observation noise variance of the standardised log cost",
                             check=upto(100.0))

@@ -1,7 +1,7 @@
 """Learning algorithms by name, each a bundle of pure functions with one interface, so a
 trainer can swap them: dHDP with and without the human, the COMA and MADDPG baselines
 (hpcjax.learn.coma, hpcjax.learn.maddpg), and the black-box tuners CMA-ES, random search,
-coordinate descent and the (1+1)-ES (hpcjax.learn.tuner: `Tuner`, `tuner=True`); more can be added with
+coordinate descent, the (1+1)-ES and Bayesian optimisation (hpcjax.learn.tuner: `Tuner`, `tuner=True`); more can be added with
 `register`.
 
 A policy learner's functions (state: any pytree of learner state; x (4, 4), z (2,); actions
@@ -38,7 +38,7 @@ from typing import Callable, NamedTuple
 import jax.numpy as jnp
 
 from hpcjax.env import cost as env_cost
-from hpcjax.learn import cmaes, coma, coordinate, dhdp, maddpg, one_plus_one, predictive, random_search, tuner
+from hpcjax.learn import bayes_opt, cmaes, coma, coordinate, dhdp, maddpg, one_plus_one, predictive, random_search, tuner
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,7 +141,8 @@ READS = {
 _TUNER_READS = {"R_x", "R_u", "action_bounds", "actuator_noise", "lam_ref", "human_bound"}
 READS.update(cmaes=frozenset(_TUNER_READS | {"cmaes_sigma"}), random=frozenset(_TUNER_READS | {"random_radius"}),
              coord=frozenset(_TUNER_READS | {"coord_step", "coord_shrink"}),
-             oneplusone=frozenset(_TUNER_READS | {"es_sigma"}))
+             oneplusone=frozenset(_TUNER_READS | {"es_sigma"}),
+             bo=frozenset(_TUNER_READS | {"bo_lengthscale", "bo_kappa", "bo_radius", "bo_noise"}))
 
 
 def _dhdp(name: str, use_human: bool, description: str) -> Algorithm:
@@ -198,6 +199,9 @@ register(_tuner("coord", coordinate, "coordinate descent, one knob at a time, ph
                 "tunes by hand; keeps the kept setting"))
 register(_tuner("oneplusone", one_plus_one, "(1+1)-ES with the 1/5th success rule: one Gaussian candidate around "
                 "the best walk per walk, its step size adapted; keeps the best walk"))
+register(_tuner("bo", bayes_opt, "Bayesian optimisation: a Gaussian process (Matern-5/2) of the log walk cost over "
+                "the last walks, each walk at the lowest lower confidence bound among draws around the best walk; "
+                "keeps the best walk"))
 
 
 def get(name: str) -> Algorithm:
