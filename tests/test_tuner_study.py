@@ -15,9 +15,12 @@ def test_shipped_tables_are_generated_from_the_shipped_json():
     data = json.loads((RESULTS / "tuner_study.json").read_text())
     for name, md in tuner_study.render(data).items():
         assert (RESULTS / f"tuner_{name}.md").read_text() == md, name
-    assert set(data["studies"]) == {"pm10/level", "pm10/ramp", "pm10/ramp_learnable", "pm10/fast", "pm20/level"}
-    for s in data["studies"].values():
-        for b in ("50", "300"):
+    assert set(data["studies"]) == set(tuner_study.STUDIES)
+    assert set(data["recommendation"]) == set(tuner_study.HUMANS)  # the answer per human
+    assert {s["human"] for s in data["studies"].values()} == set(tuner_study.HUMANS)
+    for key, s in data["studies"].items():
+        assert set(s["budgets"]) == set(map(str, tuner_study.STUDIES[key][4]))
+        for b in s["budgets"]:
             rows = s["budgets"][b]["rows"]
             assert set(rows) == set(tuner_study.ALGOS)
             assert all(r["trials"] == 160 and r["kept_success"]["n"] == 160 for r in rows.values())
@@ -54,6 +57,7 @@ def test_rows_and_paired_differences_on_a_known_case():
     assert p["kept_success"]["diff"]["mean"] == 6 / 8 and p["kept_success"]["discordant"] == [6, 0]
     assert p["eval_success"]["diff"]["mean"] == 3 / 8
     assert p["unsafe_walks"]["diff"]["mean"] == 0.5
+    assert p["walks_to_band"]["diff"]["mean"] is not None and p["walks_to_band"]["censored_at"] == 21
     lo, hi = p["kept_success"]["diff"]["ci95"]
     assert lo <= 0.75 <= hi
 
@@ -69,10 +73,19 @@ def test_the_recommendation_is_read_from_the_numbers():
     rates["cmarl"] = (9, 5.0)  # the most successful, with the most unsafe walks
     rates["cmaes"] = (8, 1.0)  # not clearly worse, safer: the pick
     rates["random"] = (2, 0.0)  # the safest, but clearly less successful
-    rec = tuner_study.recommend({"studies": {"a": study(rates), "b": study(rates), "c": nothing}})
+    other = {a: (1, 0.0) for a in tuner_study.ALGOS}
+    other["random"] = (10, 0.0)  # under another human another answer
+    studies = {"a": study(rates), "b": study(rates), "c": nothing, "d": {**study(other), "human": "none"}}
+    for k in "abc":
+        studies[k]["human"] = "person"
+    recs = tuner_study.recommend({"studies": studies})
+    assert set(recs) == {"person", "none"} and recs["none"]["50"]["best"] == "random"
+    assert recs["none"]["50"]["studies"] == ["d"] and recs["none"]["50"]["best_tuner"] == "random"
+    rec = recs["person"]
     for b in ("50", "300"):
         assert rec[b]["left_out"] == ["c"] and rec[b]["pooled"]["cmaes"]["unsafe_walks"] == 1.0
         assert rec[b]["most_successful"] == "cmarl" and rec[b]["best"] == "cmaes"
-        assert set(rec[b]["not_clearly_worse"]) == {"cmarl", "cmaes"}
-    md = tuner_study.render_recommendation({"recommendation": rec})
-    assert "use cmaes.**" in md and "16 of 20" in md and "cmarl (0.90" in md
+        assert set(rec[b]["not_clearly_worse"]) == {"cmarl", "cmaes"} and rec[b]["best_tuner"] == "cmaes"
+    md = tuner_study.render_recommendation({"recommendation": recs})
+    assert "50 walks, human = person: use cmaes.**" in md and "16 of 20" in md and "cmarl (0.90" in md
+    assert "50 walks, human = none: use random.**" in md and "Under the person model" in md

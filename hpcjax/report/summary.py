@@ -78,12 +78,12 @@ def rows(data: dict) -> list[tuple[str, str, str, str]]:
         r = task["reliability"]["none"][t]
         out.append((f"Reliability before issue 33 (level's set and λ_o), {t}: success (evaluation pass), cmarl, human = none",
                     human_study._rate(r["success_eval"]), "—", _link("task")))
-    for b, rec in tuner["recommendation"].items():  # the tuner comparison's answer per budget
-        p = rec["pooled"][rec["best"]]
-        # the tuner study's configs (experiments/tuners_*.toml) set human = "authors"
-        out.append((f"Tuners, {b} walks: recommended method, kept-impedance success over {len(rec['studies'])} studies, "
-                    f"human = authors",
-                    f"{paper.algo_label(rec['best'])}: {human_study._rate(p)}", "—", _link("tuner")))
+    for h, budgets in tuner["recommendation"].items():  # the tuner comparison's answer per human and budget
+        for b, rec in budgets.items():
+            p = rec["pooled"][rec["best"]]
+            out.append((f"Tuners, {b} walks: recommended method, kept-impedance success over "
+                        f"{len(rec['studies'])} stud{'y' if len(rec['studies']) == 1 else 'ies'}, human = {h}",
+                        f"{paper.algo_label(rec['best'])}: {human_study._rate(p)}", "—", _link("tuner")))
     return out
 
 

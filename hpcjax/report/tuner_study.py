@@ -1,7 +1,11 @@
-"""Issue 23's comparison, walk for walk: the four learners (cmarl, single, coma, maddpg) and the
-three black-box tuners (cmaes, random, coord) on the same trials, budgets of 300 and 50 walks,
-read from the sweeps of experiments/tuners_*.toml, and their speed from benchmarks/tuners.py. Writes docs/results/tuner_study.json, the
-docs' blocks (docs/results/tuner_{table,speed,recommendation}.md) and docs/figure_tuners.png.
+"""Is reinforcement learning needed? (issues 23 and 35) The paper's two learners (cmarl, single)
+and five black-box tuners (cmaes, random, coord, oneplusone, bo), each tuner at the settings
+chosen for its budget (hpcjax.report.tuner_tuning), walk for walk on the same trials, budgets of
+50 and 300 walks, under each human: the inert one (`none`), the person model (`person`) and the
+authors' human (`authors`, the stress test: it alternates the intact step every walk). Read
+from the sweeps of experiments/tuners_humans_*.toml (one variant per human), their speed from
+benchmarks/tuners.py. Writes docs/results/tuner_study.json, the docs' blocks
+(docs/results/tuner_{table,speed,recommendation}.md) and docs/figure_tuners.png.
 
 Two ways of judging a trial, named apart: the evaluation pass (the learned policy restarted
 from the initial impedance, protocol rule 8; for a tuner its recommendation walked from there)
@@ -22,15 +26,23 @@ import numpy as np
 from hpcjax.run import metrics
 from hpcjax.report import curves, paper, readme
 
-ALGOS = ("cmarl", "single", "coma", "maddpg", "cmaes", "random", "coord")
-TUNERS = ("cmaes", "random", "coord")
+ALGOS = ("cmarl", "single", "cmaes", "random", "coord", "oneplusone", "bo")
+TUNERS = ("cmaes", "random", "coord", "oneplusone", "bo")
 REFERENCE = "cmarl"
 BUDGETS = (50, 300)
-# (impedance set, task) -> the sweep folder of each budget
-STUDIES = {("pm10", "level"): "tuners_{b}", ("pm10", "ramp"): "tuners_{b}",
-           ("pm10", "ramp_learnable"): "tuners_ramp_learnable_{b}", ("pm10", "fast"): "tuners_{b}",
-           ("pm20", "level"): "tuners_pm20_{b}"}
+HUMANS = ("none", "person", "authors")
+HUMAN_NAMES = {"none": "the inert human (`none`)", "person": "the person model (`person`)",
+               "authors": "the authors' human (`authors`, the stress test)"}
+# study key -> (impedance set, task, human, the sweep folder of each budget, the budgets run); the
+# human is the sweep's variant, its groups <human>-<algo>-<task>. The ±20 % set ran at 50 walks
+# only (its 300-walk sweep did not fit the session of issue 35)
+STUDIES = {**{f"pm10/level/{h}": ("pm10", "level", h, "tuners_humans_{b}", BUDGETS) for h in HUMANS},
+           **{f"pm20/level/{h}": ("pm20", "level", h, "tuners_humans_pm20_{b}", (50,)) for h in HUMANS}}
 SET_NAMES = {"pm10": "±10 %", "pm20": "±20 %"}
+# each tuner's own settings (LearnConfig fields), as its sweep's config.json records them
+SETTINGS = {"cmaes": ("cmaes_sigma", "cmaes_population"), "random": ("random_radius",),
+            "coord": ("coord_step", "coord_shrink"), "oneplusone": ("es_sigma",),
+            "bo": ("bo_radius", "bo_lengthscale", "bo_kappa", "bo_noise", "bo_window")}
 BLOCKS = ("table", "speed", "recommendation")
 
 
@@ -45,10 +57,10 @@ def _censored_median(walks, budget: int):
     return m if np.isfinite(m) else None
 
 
-def _load(runs: Path, folder: str, algo: str, task: str) -> dict:
+def _load(runs: Path, folder: str, human: str, algo: str, task: str) -> dict:
     from hpcjax.run import store
 
-    return store.load_records(runs / folder / "records" / f"{algo}-{task}.npz")
+    return store.load_records(runs / folder / "records" / f"{human}-{algo}-{task}.npz")
 
 
 def row(rec: dict, budget: int) -> dict:
@@ -85,8 +97,9 @@ def paired(ref: dict, other: dict, budget: int) -> dict:
     t = paper.wilcoxon(kb, ka)
     out["kept_cost"] = {"diff": t["mean_diff"], "p": t["p"]}
     censor = lambda c: np.where(np.isfinite(c), c, budget + 1.0)
-    t = paper.wilcoxon(censor(tb["convergence_steps"][ib]), censor(ta["convergence_steps"][ia]))
-    out["walks_to_convergence"] = {"diff": t["mean_diff"], "p": t["p"], "censored_at": budget + 1}
+    for m, key in (("convergence_steps", "walks_to_convergence"), ("walks_to_band", "walks_to_band")):
+        t = paper.wilcoxon(censor(tb[m][ib]), censor(ta[m][ia]))
+        out[key] = {"diff": t["mean_diff"], "p": t["p"], "censored_at": budget + 1}
     return out
 
 
@@ -110,22 +123,28 @@ def speed(path: Path) -> dict:
     return d
 
 
+def settings(folder: Path, human: str) -> dict:
+    """The tuners' settings a sweep ran with under a human (its variant), from its sweep.json."""
+    spec = json.loads((folder / "sweep.json").read_text())["spec"]
+    learn = spec["variants"][human]["learn"] if spec.get("variants") else spec["config"]["learn"]
+    return {t: {k: learn[k] for k in keys} for t, keys in SETTINGS.items()}
+
+
 def collect(runs: Path, speed_file: Path = Path(SPEED_FILE)) -> dict:
     data = {"reference": REFERENCE, "budgets": list(BUDGETS), "studies": {}}
-    for (iset, task), pattern in STUDIES.items():
-        key = f"{iset}/{task}"
-        study = {"set": iset, "task": task, "budgets": {}}
-        for b in BUDGETS:
+    for key, (iset, task, human, pattern, budgets) in STUDIES.items():
+        study = {"set": iset, "task": task, "human": human, "budgets": {}}
+        for b in budgets:
             folder = pattern.format(b=b)
-            recs = {a: _load(runs, folder, a, task) for a in ALGOS}
+            recs = {a: _load(runs, folder, human, a, task) for a in ALGOS}
             steps = {a: r["train_active"].shape[1] for a, r in recs.items()}
             if set(steps.values()) != {b}:
                 raise ValueError(f"{runs / folder}: expected {b} walks per trial, got {steps}")
             study["budgets"][str(b)] = {
-                "folder": folder,
+                "folder": folder, "settings": settings(runs / folder, human),
                 "rows": {a: row(r, b) for a, r in recs.items()},
                 "paired": {a: paired(recs[REFERENCE], r, b) for a, r in recs.items() if a != REFERENCE},
-                **({"curves": {a: curve(r) for a, r in recs.items()}} if b == max(BUDGETS) else {}),
+                **({"curves": {a: curve(r) for a, r in recs.items()}} if b == max(budgets) else {}),
             }
         data["studies"][key] = study
     data["speed"] = speed(speed_file)
@@ -136,28 +155,44 @@ def collect(runs: Path, speed_file: Path = Path(SPEED_FILE)) -> dict:
 # ----------------------------------------------------------------------------- the verdict
 
 
+def _pool(studies: dict, b: str, algos) -> dict:
+    pooled = {}
+    for a in algos:
+        k = sum(s["budgets"][b]["rows"][a]["kept_success"]["k"] for s in studies.values())
+        n = sum(s["budgets"][b]["rows"][a]["kept_success"]["n"] for s in studies.values())
+        unsafe = float(np.mean([s["budgets"][b]["rows"][a]["unsafe_walks"]["mean"] for s in studies.values()]))
+        pooled[a] = {**_prop(np.r_[np.ones(k), np.zeros(n - k)]), "unsafe_walks": unsafe}
+    return pooled
+
+
 def recommend(data: dict) -> dict:
-    """Per budget, pooled over the studies: the methods whose kept-impedance success is not
-    clearly below the best's (their Clopper-Pearson upper bound reaches the best rate), and of
-    those the one with the fewest unsafe walks per trial: on a person an unsafe walk is a
-    stumble, so between methods that keep a working impedance as often, the safer one."""
+    """Per human and budget, pooled over that human's studies: the methods whose kept-impedance
+    success is not clearly below the best's (their Clopper-Pearson upper bound reaches the best
+    rate), and of those the one with the fewest unsafe walks per trial: on a person an unsafe walk
+    is a stumble, so between methods that keep a working impedance as often, the safer one. Beside
+    it the best tuner (the most successful of TUNERS, ties to fewer unsafe walks) against cmarl,
+    paired per study."""
     out = {}
-    for b in map(str, BUDGETS):
-        # a study where no method kept a working impedance says nothing about the choice
-        used = {key: s for key, s in data["studies"].items()
-                if any(r["kept_success"]["k"] for r in s["budgets"][b]["rows"].values())}
-        pooled = {}
-        for a in ALGOS:
-            k = sum(s["budgets"][b]["rows"][a]["kept_success"]["k"] for s in used.values())
-            n = sum(s["budgets"][b]["rows"][a]["kept_success"]["n"] for s in used.values())
-            unsafe = float(np.mean([s["budgets"][b]["rows"][a]["unsafe_walks"]["mean"] for s in used.values()]))
-            pooled[a] = {**_prop(np.r_[np.ones(k), np.zeros(n - k)]), "unsafe_walks": unsafe}
-        by_success = sorted(ALGOS, key=lambda a: (-pooled[a]["rate"], pooled[a]["unsafe_walks"]))
-        top = pooled[by_success[0]]["rate"]
-        tied = [a for a in by_success if pooled[a]["ci95"][1] >= top]
-        pick = min(tied, key=lambda a: pooled[a]["unsafe_walks"])
-        out[b] = {"pooled": pooled, "order": by_success, "most_successful": by_success[0], "not_clearly_worse": tied,
-                  "best": pick, "studies": list(used), "left_out": [k for k in data["studies"] if k not in used]}
+    humans = list(dict.fromkeys(s.get("human", "authors") for s in data["studies"].values()))
+    for h in humans:
+        mine = {k: s for k, s in data["studies"].items() if s.get("human", "authors") == h}
+        out[h] = {}
+        for b in map(str, BUDGETS):
+            ran = {k: s for k, s in mine.items() if b in s["budgets"]}
+            # a study where no method kept a working impedance says nothing about the choice
+            used = {k: s for k, s in ran.items() if any(r["kept_success"]["k"] for r in s["budgets"][b]["rows"].values())}
+            algos = [a for a in ALGOS if all(a in s["budgets"][b]["rows"] for s in ran.values())]
+            pooled = _pool(used, b, algos)
+            by_success = sorted(algos, key=lambda a: (-pooled[a]["rate"], pooled[a]["unsafe_walks"]))
+            top = pooled[by_success[0]]["rate"]
+            tied = [a for a in by_success if pooled[a]["ci95"][1] >= top]
+            pick = min(tied, key=lambda a: pooled[a]["unsafe_walks"])
+            tuner = next(a for a in by_success if a in TUNERS)
+            versus = {k: {m: s["budgets"][b]["paired"][tuner][m] for m in ("kept_success", "walks_to_band", "unsafe_walks")}
+                      for k, s in used.items() if tuner in s["budgets"][b].get("paired", {})}
+            out[h][b] = {"pooled": pooled, "order": by_success, "most_successful": by_success[0],
+                         "not_clearly_worse": tied, "best": pick, "best_tuner": tuner, "best_tuner_vs_cmarl": versus,
+                         "studies": list(used), "left_out": [k for k in ran if k not in used]}
     return out
 
 
@@ -191,14 +226,16 @@ def _diff(d: dict, fmt: str = "+.2f") -> str:
 def render_table(data: dict) -> str:
     lines = []
     for key, s in data["studies"].items():
-        for b in map(str, data["budgets"]):
+        for b in s["budgets"]:
             e = s["budgets"][b]
-            lines += [f"**{s['task']}, {SET_NAMES[s['set']]} set, {b} walks** (`runs/{e['folder']}`; "
+            lines += [f"**{s['task']}, {SET_NAMES[s['set']]} set, {b} walks, human = {s.get('human', 'authors')}** "
+                      f"(`runs/{e['folder']}`, variant {s.get('human', 'authors')}; "
                       f"{e['rows'][REFERENCE]['trials']} trials per method: 16 seeds × rows 0–9)", "",
                       "| method | evaluation-pass success | kept-impedance success | converged in training | "
                       "median walks to convergence | median walks to the band | unsafe walks per trial | "
-                      "kept impedance's stage cost | Δ kept success vs cmarl | Δ unsafe walks vs cmarl |",
-                      "|---|---|---|---|---|---|---|---|---|---|"]
+                      "kept impedance's stage cost | Δ kept success vs cmarl | Δ walks to the band vs cmarl | "
+                      "Δ unsafe walks vs cmarl |",
+                      "|---|---|---|---|---|---|---|---|---|---|---|"]
             for a in ALGOS:
                 r = e["rows"][a]
                 p = e["paired"].get(a)
@@ -207,12 +244,17 @@ def render_table(data: dict) -> str:
                     f"{_rate(r['converged'])} | {_walks(r['walks_to_convergence_median'], int(b))} | "
                     f"{_walks(r['walks_to_band_median'], int(b))} | {_mean_ci(r['unsafe_walks'])} | "
                     f"{_mean_ci(r['kept_cost'], '.3f')} | {_diff(p['kept_success']) if p else 'reference'} | "
+                    f"{_diff(p['walks_to_band'], '+.1f') if p else 'reference'} | "
                     f"{_diff(p['unsafe_walks']) if p else 'reference'} |")
+            if "settings" in e:
+                lines += ["", "Settings: " + "; ".join(
+                    f"{t} " + ", ".join(f"`{k}` = {v:g}" for k, v in e["settings"][t].items()) for t in TUNERS) + "."]
             lines.append("")
     lines += ["Success: k/n [Clopper–Pearson 95 %]. Other intervals: percentile bootstrap 95 % of the mean "
               "(10,000 resamples). Δ: the method minus cmarl over the same (seed, row) pairs, paired mean "
               "difference [bootstrap 95 %] and the p-value of McNemar's exact test (successes) or Wilcoxon's "
-              "signed-rank test (unsafe walks). A median of walks is over all trials, those that never got there "
+              "signed-rank test (walks, a trial that never reached the band counted at the budget + 1). The tuners' "
+              "settings are those chosen for the budget on rows 10–19 ([the tuning sweep](#the-tuning-sweep)). A median of walks is over all trials, those that never got there "
               "counted beyond the budget (\"> budget\": fewer than half did). Stage cost: x^T R_x x / 25 per "
               "phase over the kept impedance's 10 walks. Unsafe walk: a phase beyond its failure bound or no "
               "usable gait, while tuning.", ""]
@@ -241,25 +283,35 @@ def render_speed(data: dict) -> str:
 
 def render_recommendation(data: dict) -> str:
     lines = []
-    for b, r in data["recommendation"].items():
-        p = r["pooled"]
-        best, top = r["best"], r["most_successful"]
-        ranking = ", ".join(f"{a} {p[a]['k']}/{p[a]['n']}" for a in r["order"])
-        f = lambda a: f"{p[a]['rate']:.2f} [{p[a]['ci95'][0]:.2f}, {p[a]['ci95'][1]:.2f}]"
-        others = [a for a in r["not_clearly_worse"] if a not in (best, top)]
-        line = (f"- **{b} walks: use {best}.** Its kept impedance held the band in {p[best]['k']} of {p[best]['n']} "
-                f"trials pooled over {', '.join(r['studies'])} ({f(best)}), with "
-                f"{p[best]['unsafe_walks']:.1f} unsafe walks per trial (mean over those studies).")
-        if best != top:
-            line += (f" The most successful, {top} ({f(top)}), is not clearly better (its rate is inside "
-                     f"{best}'s interval) and made {p[top]['unsafe_walks']:.1f} unsafe walks per trial.")
-        if others:
-            line += (" Also not clearly below " + ("it" if best == top else top) + ": ") + ", ".join(
-                f"{a} ({f(a)}, {p[a]['unsafe_walks']:.1f} unsafe)" for a in others) + "."
-        lines.append(line)
-        lines.append(f"  All, by kept-impedance success: {ranking}." + (
-            f" Left out, as no method kept a working impedance there: {', '.join(r['left_out'])}." if r["left_out"] else ""))
-    return "\n".join(lines) + "\n"
+    for h, budgets in data["recommendation"].items():
+        lines.append(f"Under {HUMAN_NAMES.get(h, h)}:")
+        for b, r in budgets.items():
+            p = r["pooled"]
+            best, top = r["best"], r["most_successful"]
+            ranking = ", ".join(f"{a} {p[a]['k']}/{p[a]['n']}" for a in r["order"])
+            f = lambda a: f"{p[a]['rate']:.2f} [{p[a]['ci95'][0]:.2f}, {p[a]['ci95'][1]:.2f}]"
+            others = [a for a in r["not_clearly_worse"] if a not in (best, top)]
+            line = (f"- **{b} walks, human = {h}: use {best}.** Its kept impedance held the band in {p[best]['k']} of "
+                    f"{p[best]['n']} trials pooled over {', '.join(r['studies'])} ({f(best)}), with "
+                    f"{p[best]['unsafe_walks']:.1f} unsafe walks per trial (mean over those studies).")
+            if best != top:
+                line += (f" The most successful, {top} ({f(top)}), is not clearly better (its rate is inside "
+                         f"{best}'s interval) and made {p[top]['unsafe_walks']:.1f} unsafe walks per trial.")
+            if others:
+                line += (" Also not clearly below " + ("it" if best == top else top) + ": ") + ", ".join(
+                    f"{a} ({f(a)}, {p[a]['unsafe_walks']:.1f} unsafe)" for a in others) + "."
+            lines.append(line)
+            lines.append(f"  All, by kept-impedance success: {ranking}." + (
+                f" Left out, as no method kept a working impedance there: {', '.join(r['left_out'])}." if r["left_out"] else ""))
+            t = r.get("best_tuner")
+            for k, v in (r.get("best_tuner_vs_cmarl") or {}).items():
+                if t == REFERENCE:
+                    continue
+                lines.append(f"  Best tuner, {t}, minus cmarl on {k} (paired, [bootstrap 95 %], p): kept success "
+                             f"{_diff(v['kept_success'])}; walks to the band {_diff(v['walks_to_band'], '+.1f')}; "
+                             f"unsafe walks per trial {_diff(v['unsafe_walks'])}.")
+        lines.append("")
+    return "\n".join(lines)
 
 
 def render(data: dict) -> dict:
@@ -280,34 +332,36 @@ def figure(data: dict, path: Path) -> Path:
     from matplotlib.lines import Line2D
 
     studies = list(data["studies"].items())
-    ncol = 3
+    ncol = 3 if len(studies) > 3 else 2
     nrow = -(-(len(studies) + 1) // ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol, 3.9 * nrow), squeeze=False)
     axes = axes.ravel()
-    top = str(max(data["budgets"]))
+    xmax = max(map(int, data["budgets"]))
     for ax, (key, s) in zip(axes, studies):
+        top = max(s["budgets"], key=int)  # the curves are of the study's longest budget
         for i, a in enumerate(ALGOS):
             colour = curves.palette_colour(a, i)
             c = np.asarray(s["budgets"][top]["curves"][a])
             ax.step(np.arange(1, c.size + 1), c, where="post", color=colour, lw=1.8,
                     ls="--" if a in TUNERS else "-")
-            for b in map(str, data["budgets"]):
+            for b in s["budgets"]:
                 k = s["budgets"][b]["rows"][a]["kept_success"]
-                x = int(b) * (1.0 + 0.035 * (i - 3))  # side by side around the budget
+                x = int(b) * (1.0 + 0.035 * (i - (len(ALGOS) - 1) / 2))  # side by side around the budget
                 ax.errorbar([x], [k["rate"]], yerr=[[k["rate"] - k["ci95"][0]], [k["ci95"][1] - k["rate"]]],
                             fmt="o", color=colour, ms=4.5, capsize=2, lw=1)
         ax.set_xscale("log")
-        ax.set_xlim(8, int(top) * 1.25)
+        ax.set_xlim(8, xmax * 1.25)
         ax.set_ylim(-0.02, 1.02)
         ax.set_xlabel("walks (one gait cycle each; log scale)")
         ax.set_ylabel("fraction of the 160 trials")
-        ax.set_title(f"{s['task']}, {SET_NAMES[s['set']]} starts", fontsize=10)
+        ax.set_title(f"{s['task']}, {SET_NAMES[s['set']]} starts, human = {s.get('human', 'authors')}"
+                     f"{'' if top == str(xmax) else f' ({top} walks only)'}", fontsize=10)
         ax.grid(alpha=0.3)
     for ax in axes[len(studies):]:
         ax.axis("off")
     handles = [Line2D([], [], color=curves.palette_colour(a, i), lw=1.8, ls="--" if a in TUNERS else "-", label=paper.algo_label(a))
                for i, a in enumerate(ALGOS)]
-    handles += [Line2D([], [], color="0.3", lw=1.8, label="converged in training by walk w (300-walk sweeps)"),
+    handles += [Line2D([], [], color="0.3", lw=1.8, label="converged in training by walk w (the longest sweep)"),
                 Line2D([], [], color="0.3", marker="o", ls="none",
                        label="kept-impedance success after 50 and 300 walks,\nClopper–Pearson 95 % (its own sweep)")]
     axes[len(studies)].legend(handles=handles, loc="center", fontsize=9, frameon=False)
