@@ -30,8 +30,10 @@ class SimConfig:
     duration: float = field(2.2, doc="one evaluation's walk", check=upto(MAX_DURATION), unit="s", static=True)
     tick: float = field(1e-3, doc="control tick", check=upto(1.0), unit="s", static=True)
     substeps: int = field(1, doc="physics steps per control tick", check=count(MAX_SUBSTEPS), static=True)
-    backend: str = field("analytic", doc="simulator rigid-body terms: closed form or MuJoCo MJX",
-                         check=Choice(("analytic", "mjx")), static=True)
+    # "native": the closed form's tick generated as C++ (hpcjax.sim.codegen) and the walk run
+    # as one CPU kernel per call (hpcjax.sim.native); needs a C++ compiler, CPU only
+    backend: str = field("analytic", doc="simulator: closed form in XLA, the closed form as one native CPU kernel, "
+                         "or MuJoCo MJX rigid-body terms", check=Choice(("analytic", "native", "mjx")), static=True)
     # "trapezoid": linearly implicit trapezoidal step (theta = 1/2, second order); "euler": the
     # first-order linearly implicit Euler step of engine v1 (run it with substeps=2)
     integrator: str = field("trapezoid", doc="physics step: linearly implicit trapezoid or Euler (engine v1)",
@@ -124,13 +126,13 @@ def integrator_theta(name: str) -> float:
 
 
 def _terms(cfg: SimConfig, w: Walker, task: Task):
-    if cfg.backend == "analytic":
+    if cfg.backend in ("analytic", "native"):
         return None
     if cfg.backend == "mjx":
         from hpcjax.sim import mjx_terms
 
         return mjx_terms.make(w, task)
-    raise ValueError(f"unknown simulator backend {cfg.backend!r}; choose 'analytic' or 'mjx'")
+    raise ValueError(f"unknown simulator backend {cfg.backend!r}; choose 'analytic', 'native' or 'mjx'")
 
 
 def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0, intact=None,
@@ -148,36 +150,49 @@ def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0,
         amp = amp * jnp.stack([1.0 + jnp.asarray(intact_swing, jnp.float64), jnp.ones(())])
     terms = _terms(cfg, w, task)
     h = cfg.tick / cfg.substeps
-    theta = integrator_theta(cfg.integrator)
     knees0 = fsic.KneeState(
         phase=jnp.array([fsic.SWF, fsic.STF], jnp.int32), rate_avg=jnp.zeros(2)
     )
-
-    def tick(carry, path):
-        q, v, knees = carry
-        hip = lambda s: dynamics.scale_hips(w, task, path[s], amp)
-        hip0 = hip(0)
-        mass, force, jac, load = dynamics.linearise(w, task, q, v, hip0, terms)
-        knees = jax.vmap(lambda s, qq, qd, own, other: fsic.next_phase(cfg.rules, s, qq, qd, own, other))(
-            knees, q[2:], v[2:], load, load[::-1]
-        )
-        c = jax.vmap(fsic.command)(imp, knees.phase, q[2:], v[2:])
-        torque = -w.gear * c
-        q1, v1 = dynamics.advance(q, v, mass, force, jac, torque, h, theta)
-        for s in range(1, cfg.substeps):
-            m2, f2, j2, _ = dynamics.linearise(w, task, q1, v1, hip(s), terms)
-            q1, v1 = dynamics.advance(q1, v1, m2, f2, j2, torque, h, theta)
-        return (q1, v1, knees), (q, knees.phase, load, _foot(hip0[0] - hip_frame, q[2:]))
 
     ns = jnp.arange(cfg.ticks)
     t = ns * cfg.tick
     hip_frame = task.slope * task.hip_frame  # the step rule measures the legs about the slope normal
     paths = dynamics.hip_path(w, task, t[:, None] + h * jnp.arange(cfg.substeps))  # (ticks, substeps, 3, 2)
     q0, v0 = dynamics.initial_state(w, task)
-    _, (qs, phases, loads, feet) = jax.lax.scan(tick, (q0, v0, knees0), paths)
+    params = (w, cfg, task, imp, amp, hip_frame)
+    if cfg.backend == "native":  # the same tick, generated as C++ and run as one kernel per walk
+        from hpcjax.sim import native
+
+        step = lambda p, carry, path: _tick(*p, None, carry, path)
+        _, (qs, phases, loads, feet) = native.scan(step, params, (q0, v0, knees0), paths)
+    else:
+        step = lambda carry, path: _tick(*params, terms, carry, path)
+        _, (qs, phases, loads, feet) = jax.lax.scan(step, (q0, v0, knees0), paths)
     hip = dynamics.scale_hips(w, task, paths[:, 0], amp)[0]
     window = cfg.duration / jnp.where(task.cycle_window > 0.5, task.time_scale, 1.0)
     return Trace(t=t, q=qs, phase=phases, hip=hip, foot_load=loads, foot=feet, window=window)
+
+
+def _tick(w: Walker, cfg: SimConfig, task: Task, imp, amp, hip_frame, terms, carry, path):
+    """One control tick: contact forces at the tick's state, both phase machines, the knee
+    commands (held over the tick), then cfg.substeps physics steps; ys: the tick's state,
+    phases, foot loads and foot x."""
+    q, v, knees = carry
+    h = cfg.tick / cfg.substeps
+    theta = integrator_theta(cfg.integrator)
+    hip = lambda s: dynamics.scale_hips(w, task, path[s], amp)
+    hip0 = hip(0)
+    mass, force, jac, load = dynamics.linearise(w, task, q, v, hip0, terms)
+    knees = jax.vmap(lambda s, qq, qd, own, other: fsic.next_phase(cfg.rules, s, qq, qd, own, other))(
+        knees, q[2:], v[2:], load, load[::-1]
+    )
+    c = jax.vmap(fsic.command)(imp, knees.phase, q[2:], v[2:])
+    torque = -w.gear * c
+    q1, v1 = dynamics.advance(q, v, mass, force, jac, torque, h, theta)
+    for s in range(1, cfg.substeps):
+        m2, f2, j2, _ = dynamics.linearise(w, task, q1, v1, hip(s), terms)
+        q1, v1 = dynamics.advance(q1, v1, m2, f2, j2, torque, h, theta)
+    return (q1, v1, knees), (q, knees.phase, load, _foot(hip0[0] - hip_frame, q[2:]))
 
 
 def _foot(hip, knee):
