@@ -269,7 +269,7 @@ class _Emitter:
         if name == "dot_general":
             return self.dot(eqn, ins)
         if name in ("reduce_sum", "reduce_max", "reduce_min"):
-            return self.reduce(eqn, ins, name[len("reduce_"):])
+            return self.reduce(eqn, ins, {"reduce_sum": "add", "reduce_max": "max", "reduce_min": "min"}[name])
         if name in ("iota",):
             return [scalarise._objarray(scalarise._concrete(eqn.primitive, [], eqn.params)[0])]
         raise NotImplementedError(f"codegen: no C++ rule for the primitive {name!r}")

@@ -1,0 +1,192 @@
+"""The native walk (SimConfig.backend="native": the closed form's tick generated as C++ and run
+as one CPU kernel per call) against the JAX closed form it is generated from: traces to 1e-9
+relative, the same phases, features, status and validity, over the +-10 % and +-20 % starting
+impedances on every task; and a lane's bits are its own (alone, at any position of any batch,
+on any number of threads)."""
+import numpy as np
+import pytest
+
+import jax
+import jax.numpy as jnp
+
+from hpcjax.data import REFERENCE
+from hpcjax.env import rollout
+from hpcjax.run import engine
+from hpcjax.sim import model, native, tasks
+
+pytestmark = pytest.mark.skipif(not native.available(), reason="no C++ compiler for the native walk")
+
+SETS = {s: np.loadtxt(REFERENCE / f"initial_impedances_{s}.csv", delimiter=",", skiprows=1) for s in ("pm10", "pm20")}
+TRACE_RTOL = 1e-9
+
+
+def _trace_rel(a, b):
+    """Largest difference of a trace relative to that trace's size: max over ticks of |a - b|
+    over max over ticks of |a|, per lane and coordinate (an elementwise ratio is meaningless
+    where a coordinate crosses zero: the pelvis x at its start is 1e-6 m)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    assert np.array_equal(np.isfinite(a), np.isfinite(b)), "non-finite values differ"
+    a, b = np.where(np.isfinite(a), a, 0.0), np.where(np.isfinite(b), b, 0.0)
+    size = np.abs(a).max(axis=1, keepdims=True)
+    d = np.abs(a - b) / np.where(size > 0, size, 1.0)
+    return float(d.max()) if d.size else 0.0
+
+
+def _feature_close(a, b):
+    """Elementwise |a - b| <= 1e-9 max(|a|, |b|) + 1e-12 (the floor for errors near zero), the same NaNs."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    same_nan = np.array_equal(np.isnan(a), np.isnan(b))
+    a, b = np.nan_to_num(a), np.nan_to_num(b)
+    ok = np.abs(a - b) <= TRACE_RTOL * np.maximum(np.abs(a), np.abs(b)) + 1e-12
+    return same_nan and bool(ok.all()), float(np.max(np.abs(a - b))) if a.size else 0.0
+
+
+def _walks(backend, task, imps, actions, keys):
+    w = model.load()
+    cfg = rollout.SimConfig(backend=backend)
+
+    def one(t, imp, a, k):
+        tr = rollout.simulate(w, cfg, t, imp, a)
+        return tr, rollout.gait_features(cfg, tr, k)
+
+    return jax.jit(jax.vmap(one))(task, imps, actions, keys)
+
+
+def _compare(name, ref, nat):
+    """Assert the native walk equals the closed form; the largest differences found."""
+    (tr_a, g_a), (tr_n, g_n) = ref, nat
+    worst = {}
+    for k in ("q", "foot_load", "foot", "hip"):
+        worst[k] = _trace_rel(getattr(tr_a, k), getattr(tr_n, k))
+        assert worst[k] <= TRACE_RTOL, f"{name}: trace {k} differs by {worst[k]:.3g} of its size"
+    assert np.array_equal(np.asarray(tr_a.phase), np.asarray(tr_n.phase)), f"{name}: phases differ"
+    for path, a in jax.tree_util.tree_flatten_with_path(g_a)[0]:
+        b = g_n
+        for p in path:
+            b = getattr(b, p.name)
+        a, b = np.asarray(a), np.asarray(b)
+        key = jax.tree_util.keystr(path)
+        if np.issubdtype(a.dtype, np.floating):
+            ok, worst[key] = _feature_close(a, b)
+            assert ok, f"{name}: feature {key} differs by {worst[key]:.3g}"
+        else:
+            assert np.array_equal(a, b), f"{name}: {key} differs: {a[a != b][:5]} vs {b[a != b][:5]}"
+    return worst
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task_name", sorted(tasks.TASKS))
+def test_native_walk_equals_closed_form(task_name):
+    """Every starting impedance of both sets, with a human action and a sensor-noise key per
+    lane, on one task: the native walk equals the closed form (traces to 1e-9 relative, the
+    same phases, every feature to 1e-9, status, validity and reason the same)."""
+    imps = np.concatenate([SETS["pm10"], SETS["pm20"]])
+    n = len(imps)
+    actions = np.linspace(-0.05, 0.05, n)
+    keys = jax.random.split(jax.random.key(7), n)
+    task = tasks.stack([tasks.get(task_name)] * n)
+    ref = _walks("analytic", task, imps, actions, keys)
+    nat = _walks("native", task, imps, actions, keys)
+    worst = _compare(task_name, ref, nat)
+    print(task_name, {k: f"{v:.2e}" for k, v in worst.items() if v})
+    assert np.asarray(ref[1].valid).any(), f"{task_name}: no valid walk, the comparison says little"
+
+
+def test_native_walk_equals_closed_form_level_quick():
+    """The quick tier's check: four +-20 % impedances on level ground and on the ramp in one
+    batch (the task traced per lane), against the closed form."""
+    imps = SETS["pm20"][:4]
+    names = ["level", "level", "ramp", "ramp"]
+    task = tasks.stack([tasks.get(n) for n in names])
+    keys = jax.random.split(jax.random.key(3), 4)
+    actions = np.array([0.0, 0.03, -0.02, 0.0])
+    ref = _walks("analytic", task, imps, actions, keys)
+    nat = _walks("native", task, imps, actions, keys)
+    _compare("level+ramp", ref, nat)
+
+
+def _native_trace(imps, threads=1, monkeypatch=None):
+    w = model.load()
+    cfg = rollout.SimConfig(backend="native")
+    task = tasks.get("level")
+    if monkeypatch is not None:
+        monkeypatch.setenv(native.THREADS_ENV, str(threads))
+    f = jax.jit(jax.vmap(lambda imp: rollout.simulate(w, cfg, task, imp).q))
+    x = jnp.asarray(imps)
+    # the engine's options: the XLA part around the kernel (hip path, initial state) with one code path per lane
+    return np.asarray(f.lower(x).compile(engine.compiler_options())(x))
+
+
+def test_native_lane_bits_are_its_own(monkeypatch):
+    """The same impedance gives the same bits at every position of batches of 2, 5 and 7 (other
+    neighbours), the 7 split over 3 threads. (A batch of 1 is left out: XLA compiles the hip
+    path and initial state around the kernel differently for a size-1 batch, for the closed
+    form as for this; the kernel's own lanes are checked at batch 1 in test_kernel_lanes.)"""
+    imps = SETS["pm20"]
+    two = _native_trace(np.stack([imps[0], imps[7]]))
+    five = _native_trace(np.stack([imps[3], imps[0], imps[4], imps[0], imps[5]]))
+    seven = _native_trace(np.concatenate([imps[8:14], imps[:1]]), threads=3, monkeypatch=monkeypatch)
+    for got in (five[1], five[3], seven[6]):
+        assert np.array_equal(got, two[0])
+    assert np.array_equal(two[1], _native_trace(np.stack([imps[7], imps[2]]))[0])
+    assert not np.array_equal(five[0], two[0])  # the neighbours do walk differently
+
+
+def _toy_step(p, c, x):
+    """A step that exercises the code generator's rules: integer powers, sign, max / min with
+    a NaN-free clamp, selects, an integer remainder, transcendentals, a small matrix product,
+    a sum, a scatter."""
+    a, m = p
+    s, k = c
+    y = jnp.sin(s * a) + jnp.cos(x[0]) * jnp.sqrt(jnp.abs(s) + 1.0)
+    y = y + jnp.clip(s, -0.5, 0.5) ** 2 - (s + 2.0) ** -2 + jnp.sign(s - x[1]) * 0.01
+    y = jnp.where(k % 3 == 1, y * 0.9, jnp.maximum(y, -1.0))
+    z = m @ y + jnp.sum(y * x[0]) + jnp.zeros(3).at[1].set(x[1])
+    return (z / (1.0 + jnp.abs(z)), (k + 1) % 7), (z[0], k)
+
+
+def test_kernel_lanes_and_codegen_rules():
+    """native.scan of a toy step equals lax.scan of it (to rounding: XLA contracts some products
+    into fused multiply-adds, the kernel none) and its lanes are bit-identical at batch 1 and 3."""
+    rng = np.random.default_rng(0)
+    a, m = rng.normal(size=3), rng.normal(size=(3, 3)) * 0.3
+    s0, xs = rng.normal(size=(3, 3)), rng.normal(size=(3, 50, 2))
+    k0 = np.array([0, 1, 2], np.int32)
+    ref = jax.vmap(lambda s, k, x: jax.lax.scan(lambda c, xx: _toy_step((a, m), c, xx), (s, k), x))(s0, k0, xs)
+    nat = jax.jit(jax.vmap(lambda s, k, x: native.scan(_toy_step, (a, m), (s, k), x)))(s0, k0, xs)
+    for r, n in zip(jax.tree.leaves(ref), jax.tree.leaves(nat)):
+        np.testing.assert_allclose(np.asarray(n), np.asarray(r), rtol=1e-12, atol=1e-13)
+    one = jax.jit(jax.vmap(lambda s, k, x: native.scan(_toy_step, (a, m), (s, k), x)))(s0[1:2], k0[1:2], xs[1:2])
+    for r, n in zip(jax.tree.leaves(one), jax.tree.leaves(nat)):
+        assert np.array_equal(np.asarray(r)[0], np.asarray(n)[1])
+
+
+def test_codegen_refuses_what_it_cannot_generate():
+    """A primitive without a C++ rule is named, not miscompiled."""
+    step = lambda p, c, x: (jnp.cumsum(c * x), c[0])
+    with pytest.raises(NotImplementedError, match="cumsum"):
+        jax.jit(lambda c, x: native.scan(step, (), c, x))(np.ones(3), np.ones((4, 3)))
+
+
+def test_native_walk_unbatched_and_eager():
+    """Without vmap or jit (every parameter a constant compiled into the kernel) the walk is
+    the batched one's lane, to rounding (eager XLA computes the hip path around the kernel
+    without the fused multiply-adds of a compiled program)."""
+    w = model.load()
+    cfg = rollout.SimConfig(backend="native")
+    imp = SETS["pm10"][2]
+    eager = rollout.simulate(w, cfg, tasks.get("level"), imp)
+    batched = _native_trace(imp[None])[0]
+    assert _trace_rel(np.asarray(eager.q)[None], batched[None]) <= 1e-12
+
+
+def test_missing_compiler_is_named(monkeypatch):
+    monkeypatch.setenv(native.COMPILER_ENV, "no-such-c++-compiler")
+    with pytest.raises(native.CompilerMissing, match="no-such-c\\+\\+-compiler.*backend='analytic'"):
+        native.build("int main() { return 0; }")
+
+
+def test_bad_threads_is_named(monkeypatch):
+    monkeypatch.setenv(native.THREADS_ENV, "two")
+    with pytest.raises(ValueError, match="HPCJAX_NATIVE_THREADS='two'"):
+        native.threads()
