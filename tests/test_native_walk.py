@@ -153,19 +153,20 @@ def test_kernel_lanes_and_codegen_rules():
     s0, xs = rng.normal(size=(3, 3)), rng.normal(size=(3, 50, 2))
     k0 = np.array([0, 1, 2], np.int32)
     ref = jax.vmap(lambda s, k, x: jax.lax.scan(lambda c, xx: _toy_step((a, m), c, xx), (s, k), x))(s0, k0, xs)
-    nat = jax.jit(jax.vmap(lambda s, k, x: native.scan(_toy_step, (a, m), (s, k), x)))(s0, k0, xs)
+    step = lambda k, p, c, x: _toy_step(k, c, x)
+    nat = jax.jit(jax.vmap(lambda s, k, x: native.scan(step, (a, m), (), (s, k), x)))(s0, k0, xs)
     for r, n in zip(jax.tree.leaves(ref), jax.tree.leaves(nat)):
         np.testing.assert_allclose(np.asarray(n), np.asarray(r), rtol=1e-12, atol=1e-13)
-    one = jax.jit(jax.vmap(lambda s, k, x: native.scan(_toy_step, (a, m), (s, k), x)))(s0[1:2], k0[1:2], xs[1:2])
+    one = jax.jit(jax.vmap(lambda s, k, x: native.scan(step, (a, m), (), (s, k), x)))(s0[1:2], k0[1:2], xs[1:2])
     for r, n in zip(jax.tree.leaves(one), jax.tree.leaves(nat)):
         assert np.array_equal(np.asarray(r)[0], np.asarray(n)[1])
 
 
 def test_codegen_refuses_what_it_cannot_generate():
     """A primitive without a C++ rule is named, not miscompiled."""
-    step = lambda p, c, x: (jnp.cumsum(c * x), c[0])
+    step = lambda k, p, c, x: (jnp.cumsum(c * x), c[0])
     with pytest.raises(NotImplementedError, match="cumsum"):
-        jax.jit(lambda c, x: native.scan(step, (), c, x))(np.ones(3), np.ones((4, 3)))
+        jax.jit(lambda c, x: native.scan(step, (), (), c, x))(np.ones(3), np.ones((4, 3)))
 
 
 def test_native_walk_unbatched_and_eager():
@@ -188,5 +189,5 @@ def test_missing_compiler_is_named(monkeypatch):
 
 def test_bad_threads_is_named(monkeypatch):
     monkeypatch.setenv(native.THREADS_ENV, "two")
-    with pytest.raises(ValueError, match="HPCJAX_NATIVE_THREADS='two'"):
+    with pytest.raises(ValueError, match="HPCJAX_NATIVE_THREADS=.two.: expected an integer"):
         native.threads()

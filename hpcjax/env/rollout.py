@@ -163,8 +163,10 @@ def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0,
     if cfg.backend == "native":  # the same tick, generated as C++ and run as one kernel per walk
         from hpcjax.sim import native
 
-        step = lambda p, carry, path: _tick(*p, None, carry, path)
-        _, (qs, phases, loads, feet) = native.scan(step, params, (q0, v0, knees0), paths)
+        # the model and configuration are compiled in; the task, impedances and amplitudes are
+        # the kernel's inputs (traced or not), so one kernel serves every task
+        step = lambda k, p, carry, path: _tick(*k, *p, None, carry, path)
+        _, (qs, phases, loads, feet) = native.scan(step, (w, cfg), params[2:], (q0, v0, knees0), paths)
     else:
         step = lambda carry, path: _tick(*params, terms, carry, path)
         _, (qs, phases, loads, feet) = jax.lax.scan(step, (q0, v0, knees0), paths)

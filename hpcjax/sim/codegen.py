@@ -27,14 +27,18 @@ from hpcjax.sim import scalarise
 _CTYPE = {np.dtype(np.float64): "double", np.dtype(np.int32): "int32_t", np.dtype(np.bool_): "bool",
           np.dtype(np.int64): "int64_t"}
 
+# the lane types of the generated code: W lanes of double (D) and of 64-bit integers (L: the
+# comparison masks, -1 / 0, which also hold booleans, and the int32 values)
+_VTYPE = {np.dtype(np.float64): "D", np.dtype(np.int32): "L", np.dtype(np.bool_): "L", np.dtype(np.int64): "L"}
+
 _BINARY = {"add": "({a} + {b})", "add_any": "({a} + {b})", "sub": "({a} - {b})", "mul": "({a} * {b})",
            "div": "({a} / {b})", "lt": "({a} < {b})", "le": "({a} <= {b})", "gt": "({a} > {b})",
            "ge": "({a} >= {b})", "eq": "({a} == {b})", "ne": "({a} != {b})", "max": "hj_max({a}, {b})",
-           "min": "hj_min({a}, {b})", "atan2": "std::atan2({a}, {b})", "pow": "std::pow({a}, {b})",
-           "nextafter": "std::nextafter({a}, {b})"}
-_UNARY = {"neg": "(-{a})", "abs": "std::fabs({a})", "sign": "hj_sign({a})", "sqrt": "std::sqrt({a})",
-          "sin": "std::sin({a})", "cos": "std::cos({a})", "tan": "std::tan({a})", "floor": "std::floor({a})",
-          "ceil": "std::ceil({a})", "is_finite": "std::isfinite({a})", "copy": "{a}", "copy_p": "{a}",
+           "min": "hj_min({a}, {b})", "atan2": "hj_atan2({a}, {b})", "pow": "hj_pow({a}, {b})",
+           "nextafter": "hj_nextafter({a}, {b})"}
+_UNARY = {"neg": "(-{a})", "abs": "hj_abs({a})", "sign": "hj_sign({a})", "sqrt": "hj_sqrt({a})",
+          "sin": "hj_sin({a})", "cos": "hj_cos({a})", "tan": "hj_tan({a})", "floor": "hj_floor({a})",
+          "ceil": "hj_ceil({a})", "is_finite": "hj_isfinite({a})", "copy": "{a}", "copy_p": "{a}",
           "stop_gradient": "{a}"}
 # NumPy's rounding of these equals XLA's on CPU (IEEE operations, or the libm XLA calls)
 _FOLD = {"add": np.add, "add_any": np.add, "sub": np.subtract, "mul": np.multiply, "div": np.divide,
@@ -49,10 +53,29 @@ _INLINE = ("jit", "pjit", "closed_call", "core_call", "custom_jvp_call", "custom
 class Sym:
     """A scalar held in a C++ variable; `inv`: it depends on the step's parameters only."""
 
-    __slots__ = ("name", "dtype", "inv")
+    __slots__ = ("name", "dtype", "inv", "op", "args", "val")
 
-    def __init__(self, name: str, dtype, inv: bool):
+    def __init__(self, name: str, dtype, inv: bool, op: str = "", args: tuple = ()):
         self.name, self.dtype, self.inv = name, np.dtype(dtype), inv
+        self.op, self.args = op, args  # how it was computed, for XLA's rewrites of what uses it
+        self.val = None  # its value, where the emitter shadows the code with NumPy (a debugging aid)
+
+
+def _pow2(c) -> bool:
+    m, _ = math.frexp(abs(float(c)))
+    return c != 0 and m == 0.5
+
+
+class Folded(np.float64):
+    """A float constant we computed by folding an operation (XLA folds it after simplifying,
+    so to XLA's rewrites it is not a constant yet); `op`, `args`: how."""
+
+
+def _def(x, op):
+    """x's operands if x is a scalar computed by `op` (add, mul, div, sqrt), else None."""
+    if isinstance(x, (Sym, Folded)) and getattr(x, "op", "") == op:
+        return x.args
+    return None
 
 
 def literal(x, dtype) -> str:
@@ -87,30 +110,48 @@ def _array(x):
 
 
 class _Emitter:
-    def __init__(self):
+    def __init__(self, shadow: bool = False):
+        self.shadow = shadow
+        self.rank0 = False  # the operation at hand is on scalars (XLA rewrites some of those further)
         self.hoisted: list[str] = []
         self.body: list[str] = []
         self.memo: dict = {}
         self.count = 0
 
     def ref(self, x, dtype) -> str:
-        return x.name if isinstance(x, Sym) else literal(x, dtype)
+        """A value as an operand: a variable, or a constant hoisted into one (all lanes)."""
+        if isinstance(x, Sym):
+            return x.name
+        dtype = np.dtype(dtype)
+        lit = literal(-1 if (dtype == np.bool_ and bool(x)) else x, np.int64 if dtype == np.bool_ else dtype)
+        return self.emit(f"hj_c<{_VTYPE[dtype]}>({lit})", dtype, True).name
 
-    def emit(self, expr: str, dtype, inv: bool) -> Sym:
+    def emit(self, expr: str, dtype, inv: bool, op: str = "", args: tuple = ()) -> Sym:
         key = (expr, np.dtype(dtype).str)
         if key in self.memo:
             return self.memo[key]
         name = f"v{self.count}"
         self.count += 1
-        (self.hoisted if inv else self.body).append(f"const {_CTYPE[np.dtype(dtype)]} {name} = {expr};")
-        s = Sym(name, dtype, inv)
+        (self.hoisted if inv else self.body).append(f"const {_VTYPE[np.dtype(dtype)]} {name} = {expr};")
+        s = Sym(name, dtype, inv, op, args)
         self.memo[key] = s
         return s
 
     # ------------------------------------------------------------------ one scalar
 
     def scalar(self, name, params, args, dtypes, out):
+        r = self._scalar(name, params, args, dtypes, out)
+        if self.shadow and isinstance(r, Sym) and r.val is None:
+            vals = [a.val if isinstance(a, Sym) else a for a in args]
+            r.val = self.fold(name, params, vals, dtypes, np.dtype(out))
+        return r
+
+    def _scalar(self, name, params, args, dtypes, out):
         out = np.dtype(out)
+        if np.issubdtype(out, np.floating) and name in ("add", "add_any", "sub", "mul", "div"):
+            r = self.xla_rewrite("add" if name == "add_any" else name, args, out)
+            if r is not None:
+                return r
         if all(_is_const(a) for a in args):
             return self.fold(name, params, args, dtypes, out)
         if name == "mul":
@@ -144,34 +185,40 @@ class _Emitter:
         inv = all(a.inv for a in args if isinstance(a, Sym))
         r = [self.ref(a, d) for a, d in zip(args, dtypes)]
         if name in _BINARY:
-            return self.emit(_BINARY[name].format(a=r[0], b=r[1]), out, inv)
+            op = "add" if name == "add_any" else name
+            return self.emit(_BINARY[name].format(a=r[0], b=r[1]), out, inv, op, tuple(args))
         if name in _UNARY:
-            return self.emit(_UNARY[name].format(a=r[0]), out, inv)
+            return self.emit(_UNARY[name].format(a=r[0]), out, inv, name, tuple(args))
         if name == "select_n":
             if len(r) == 3:
                 expr = f"({r[0]} ? {r[2]} : {r[1]})"
             else:
                 expr = r[-1]
                 for k in range(len(r) - 2, 0, -1):  # case k where the predicate equals k - 1
-                    expr = f"({r[0]} == {k - 1} ? {r[k]} : {expr})"
+                    expr = f"({r[0]} == {self.ref(np.int32(k - 1), np.int32)} ? {r[k]} : {expr})"
             return self.emit(expr, out, inv)
-        if name in ("and", "or", "xor", "not"):
-            logical = np.dtype(dtypes[0]) == np.bool_
+        if name in ("and", "or", "xor", "not"):  # booleans are -1 / 0 masks, so bitwise is logical
             if name == "not":
-                return self.emit(f"(!{r[0]})" if logical else f"(~{r[0]})", out, inv)
+                return self.emit(f"(~{r[0]})", out, inv)
             op = {"and": "&", "or": "|", "xor": "^"}[name]
             return self.emit(f"({r[0]} {op} {r[1]})", out, inv)
         if name == "convert_element_type":
             src = np.dtype(dtypes[0])
-            if np.issubdtype(out, np.integer) and np.issubdtype(src, np.floating):
-                return self.emit(f"hj_f2i<{_CTYPE[out]}>({r[0]})", out, inv)
             if out == np.bool_:
-                return self.emit(f"({r[0]} != 0)", out, inv)
-            return self.emit(f"static_cast<{_CTYPE[out]}>({r[0]})", out, inv)
+                return self.emit(f"({r[0]} != {self.ref(src.type(0), src)})", out, inv)
+            if np.issubdtype(out, np.floating):
+                if src == np.bool_:
+                    return self.emit(f"__builtin_convertvector(-{r[0]}, D)", out, inv)
+                return self.emit(f"__builtin_convertvector({r[0]}, D)", out, inv)
+            if src == np.bool_:
+                return self.emit(f"(-{r[0]})", out, inv)
+            if np.issubdtype(src, np.floating):
+                return self.emit(f"hj_f2i<{_CTYPE[out]}>({r[0]})", out, inv)
+            return self.emit(r[0], out, inv)  # int32 <-> int64: the lanes hold both
         if name == "rem":
             if np.issubdtype(out, np.integer):
                 return self.emit(f"({r[0]} % {r[1]})", out, inv)
-            return self.emit(f"std::fmod({r[0]}, {r[1]})", out, inv)
+            return self.emit(f"hj_fmod({r[0]}, {r[1]})", out, inv)
         if name == "integer_pow":
             return self.integer_pow(args[0], params["y"], out)
         if name == "clamp":  # lax.clamp(lo, x, hi) = min(max(x, lo), hi)
@@ -181,6 +228,70 @@ class _Emitter:
         if name == "square":
             return self.scalar("mul", {}, [args[0], args[0]], [dtypes[0]] * 2, out)
         raise NotImplementedError(f"codegen: no C++ rule for the elementwise primitive {name!r}")
+
+    def xla_rewrite(self, name, args, out):
+        """The rewrites of XLA's algebraic simplifier that change rounding, applied as XLA
+        applies them to the reference program (C: a literal constant of the program; A, B:
+        anything else, a constant we folded included, which XLA folds only after
+        simplifying): A - C -> A + (-C); C + A -> A + C, (A + C1) + C2 -> A + (C1 + C2),
+        (C1 - A) + C2 -> (C1 + C2) - A, A * C + B * C -> (A + B) * C for C a power of 2;
+        C * A -> A * C, (A * C1) * C2 -> A * (C1 * C2), on scalars also (A * C1) * (B * C2)
+        -> (A * B) * (C1 * C2); A / C -> A * (1 / C), then (A / B) / (C / D) ->
+        (A * D) / (B * C), (A / B) / C -> A / (B * C), A / (B / C) -> (A * C) / B.
+        None: no rewrite applies."""
+        a, b = args
+        f = [out, out]
+        lit = lambda x: _is_const(x) and not isinstance(x, Folded)
+        var = lambda x: isinstance(x, (Sym, Folded))
+        mul = lambda x, y: self.scalar("mul", {}, [x, y], f, out)
+        add = lambda x, y: self.scalar("add", {}, [x, y], f, out)
+        if name == "sub":
+            if var(a) and lit(b):
+                return add(a, self.fold("neg", {}, [b], [out], out))
+            return None
+        if name == "add":
+            if lit(a) and var(b):
+                return add(b, a)
+            inner = _def(a, "add")
+            if lit(b) and inner and var(inner[0]) and lit(inner[1]):
+                return add(inner[0], self.fold("add", {}, [inner[1], b], f, out))
+            inner = _def(a, "sub")
+            if lit(b) and inner and lit(inner[0]) and var(inner[1]):
+                return self.scalar("sub", {}, [self.fold("add", {}, [inner[0], b], f, out), inner[1]], f, out)
+            pa, pb = _def(a, "mul"), _def(b, "mul")
+            if pa and pb:
+                for c in pa:
+                    if lit(c) and _pow2(c) and any(x is c or (lit(x) and x == c) for x in pb):
+                        other_a = pa[1] if pa[0] is c else pa[0]
+                        other_b = pb[1] if (pb[0] is c or (lit(pb[0]) and pb[0] == c)) else pb[0]
+                        return mul(add(other_a, other_b), c)
+            return None
+        if name == "mul":
+            if _is(a, 1) or _is(b, 1) or _is(a, 0) or _is(b, 0):
+                return None
+            if lit(a) and var(b):
+                a, b = b, a
+            inner = _def(a, "mul")
+            if lit(b) and inner and var(inner[0]) and lit(inner[1]):
+                return mul(inner[0], self.fold("mul", {}, [inner[1], b], f, out))
+            ib = _def(b, "mul")
+            if self.rank0 and inner and ib and var(inner[0]) and lit(inner[1]) and var(ib[0]) and lit(ib[1]):
+                return mul(mul(inner[0], ib[0]), self.fold("mul", {}, [inner[1], ib[1]], f, out))
+            return None
+        if name == "div":
+            if var(a) and lit(b):
+                return mul(a, self.fold("div", {}, [out.type(1), b], f, out))
+            if var(a) or var(b):
+                na, nb = _def(a, "div"), _def(b, "div")
+                if na and nb:
+                    return self.scalar("div", {}, [mul(na[0], nb[1]), mul(na[1], nb[0])], f, out)
+                if na:
+                    return self.scalar("div", {}, [na[0], mul(na[1], b)], f, out)
+                if nb:
+                    return self.scalar("div", {}, [mul(a, nb[1]), nb[0]], f, out)
+                if _def(b, "sqrt"):
+                    raise NotImplementedError("codegen: A / sqrt(B) (XLA rewrites it to A * rsqrt(B), not modelled)")
+        return None
 
     def integer_pow(self, x, y, out):
         """lax.integer_pow as JAX lowers it: y = 2, 3, -1 directly, others by squaring."""
@@ -228,7 +339,11 @@ class _Emitter:
                 r = a[0] * a[0]
             else:
                 raise NotImplementedError(f"codegen: no constant rule for the elementwise primitive {name!r}")
-        return np.asarray(r).astype(out)[()]
+        r = np.asarray(r).astype(out)[()]
+        if out == np.float64 and name in ("add", "add_any", "sub", "mul", "div", "neg", "sqrt"):
+            r = Folded(r)
+            r.op, r.args = ("add" if name == "add_any" else name), tuple(args)
+        return r
 
     # ------------------------------------------------------------------ one equation
 
@@ -244,6 +359,7 @@ class _Emitter:
             dtypes = [v.aval.dtype for v in eqn.invars]
             bins = [np.broadcast_to(a, shape) for a in ins]
             out = np.empty(shape, object)
+            self.rank0 = shape == ()
             for i in np.ndindex(shape):
                 out[i] = self.scalar(name, eqn.params, [a[i] for a in bins], dtypes, eqn.outvars[0].aval.dtype)
             return [out]
@@ -356,7 +472,7 @@ def _size(aval) -> int:
     return int(math.prod(aval.shape))
 
 
-def scan_source(step, params, carry, x, ticks: int, symbol: str):
+def scan_source(step, params, carry, x, ticks: int, symbol: str, width: int = 4):
     """C++ (an XLA FFI handler named `symbol`) of `lax.scan(lambda c, x: step(params, c, x), carry, xs)`
     for one lane, vectorised over lanes by a loop with each lane's arithmetic scalar.
 
@@ -373,14 +489,14 @@ def scan_source(step, params, carry, x, ticks: int, symbol: str):
         el = np.empty(a.shape, object)
         ct = _CTYPE[np.dtype(a.dtype)]
         for k, idx in enumerate(np.ndindex(a.shape)):
-            loads_p.append(f"const {ct} p{i}_{k} = P{i}[{k}];")
+            loads_p.append(f"const {_VTYPE[np.dtype(a.dtype)]} p{i}_{k} = hj_ld(P{i}, {k});")
             el[idx] = Sym(f"p{i}_{k}", a.dtype, True)
         ins.append(el)
     for i, a in enumerate(carry):
         el = np.empty(a.shape, object)
         ct = _CTYPE[np.dtype(a.dtype)]
         for k, idx in enumerate(np.ndindex(a.shape)):
-            loads_c.append(f"{ct} c{i}_{k} = C{i}[{k}];")
+            loads_c.append(f"{_VTYPE[np.dtype(a.dtype)]} c{i}_{k} = hj_ld(C{i}, {k});")
             el[idx] = Sym(f"c{i}_{k}", a.dtype, False)
         ins.append(el)
     loads_x = []
@@ -388,7 +504,7 @@ def scan_source(step, params, carry, x, ticks: int, symbol: str):
         el = np.empty(a.shape, object)
         ct = _CTYPE[np.dtype(a.dtype)]
         for k, idx in enumerate(np.ndindex(a.shape)):
-            loads_x.append(f"const {ct} x{i}_{k} = X{i}[t * {_size(a)} + {k}];")
+            loads_x.append(f"const {_VTYPE[np.dtype(a.dtype)]} x{i}_{k} = hj_ld(X{i}, t * {_size(a)} + {k});")
             el[idx] = Sym(f"x{i}_{k}", a.dtype, False)
         ins.append(el)
     # the step's inputs are (params, carry, x) as three lists
@@ -403,14 +519,14 @@ def scan_source(step, params, carry, x, ticks: int, symbol: str):
     stores_y, updates, finals = [], [], []
     for i, (y, a) in enumerate(zip(ys, y_avals)):
         for k, e in enumerate(y.reshape(-1)):
-            stores_y.append(f"Y{i}[t * {_size(a)} + {k}] = {em.ref(e, a.dtype)};")
+            stores_y.append(f"hj_st(Y{i}, t * {_size(a)} + {k}, {em.ref(e, a.dtype)}, n);")
     temps = []
     for i, (c, a) in enumerate(zip(new_c, carry)):
         ct = _CTYPE[np.dtype(a.dtype)]
         for k, e in enumerate(c.reshape(-1)):
-            temps.append(f"const {ct} n{i}_{k} = {em.ref(e, a.dtype)};")
+            temps.append(f"const {_VTYPE[np.dtype(a.dtype)]} n{i}_{k} = {em.ref(e, a.dtype)};")
             updates.append(f"c{i}_{k} = n{i}_{k};")
-            finals.append(f"F{i}[{k}] = c{i}_{k};")
+            finals.append(f"hj_st(F{i}, {k}, c{i}_{k}, n);")
 
     lanes = [_size(a) for a in params] + [_size(a) for a in carry] + [ticks * _size(a) for a in x]
     out_lanes = [_size(a) for a in carry] + [ticks * _size(a) for a in y_avals]
@@ -419,13 +535,18 @@ def scan_source(step, params, carry, x, ticks: int, symbol: str):
     ptr = []
     names = [f"P{i}" for i in range(n_p)] + [f"C{i}" for i in range(n_c)] + [f"X{i}" for i in range(len(x))]
     for j, (nm, dt) in enumerate(zip(names, in_types)):
-        ptr.append(f"const {_CTYPE[np.dtype(dt)]}* {nm} = static_cast<const {_CTYPE[np.dtype(dt)]}*>(ins[{j}]) + lane * {lanes[j]};")
+        ct = _CTYPE[np.dtype(dt)]
+        ptr.append(f"const {ct}* {nm}[W]; for (int l = 0; l < W; ++l) {nm}[l] = static_cast<const {ct}*>(ins[{j}]) + "
+                   f"(first + (l < n ? l : n - 1)) * {lanes[j]};")
     onames = [f"F{i}" for i in range(n_c)] + [f"Y{i}" for i in range(len(y_avals))]
     for j, (nm, dt) in enumerate(zip(onames, out_types)):
-        ptr.append(f"{_CTYPE[np.dtype(dt)]}* {nm} = static_cast<{_CTYPE[np.dtype(dt)]}*>(outs[{j}]) + lane * {out_lanes[j]};")
+        ct = _CTYPE[np.dtype(dt)]
+        ptr.append(f"{ct}* {nm}[W]; for (int l = 0; l < W; ++l) {nm}[l] = static_cast<{ct}*>(outs[{j}]) + "
+                   f"(first + (l < n ? l : n - 1)) * {out_lanes[j]};")
     ind = "\n    "
     body = (
-        f"static void walk_lane(int64_t lane, const void* const* ins, void* const* outs) {{{ind}"
+        f"// lanes first .. first + n - 1 (n <= W; the group's other lanes repeat the last and are not stored)\n"
+        f"static void walk_group(int64_t first, int n, const void* const* ins, void* const* outs) {{{ind}"
         + ind.join(ptr + loads_p + em.hoisted + loads_c)
         + f"{ind}for (int64_t t = 0; t < {ticks}; ++t) {{{ind}    "
         + (ind + "    ").join(loads_x + em.body + stores_y + temps + updates)
@@ -435,7 +556,7 @@ def scan_source(step, params, carry, x, ticks: int, symbol: str):
         n_in=len(lanes), n_out=len(out_lanes), lanes=", ".join(map(str, lanes)),
         out_lanes=", ".join(map(str, out_lanes)), body=body, symbol=symbol,
         in_bytes=", ".join(str(np.dtype(d).itemsize) for d in in_types),
-        out_bytes=", ".join(str(np.dtype(d).itemsize) for d in out_types),
+        out_bytes=", ".join(str(np.dtype(d).itemsize) for d in out_types), width=width,
     )
     return src, y_avals
 
@@ -455,21 +576,59 @@ namespace ffi = xla::ffi;
 
 namespace {{
 
+// W lanes side by side; every operation is elementwise, so a lane's bits are the same
+// whichever lanes share its group
+constexpr int W = {width};
+typedef double D __attribute__((vector_size(8 * W)));
+typedef decltype(D{{}} < D{{}}) L;  // 64-bit integer lanes: masks (-1 / 0) and integers
+
+template <typename V> inline V hj_c(double v) {{ V r; for (int l = 0; l < W; ++l) r[l] = v; return r; }}
+template <> inline L hj_c<L>(double v) {{ L r; for (int l = 0; l < W; ++l) r[l] = static_cast<int64_t>(v); return r; }}
+#define HJ_MAP1(name, f) inline D name(D a) {{ D r; for (int l = 0; l < W; ++l) r[l] = f(a[l]); return r; }}
+#define HJ_MAP2(name, f) inline D name(D a, D b) {{ D r; for (int l = 0; l < W; ++l) r[l] = f(a[l], b[l]); return r; }}
+HJ_MAP1(hj_sin, std::sin)
+HJ_MAP1(hj_cos, std::cos)
+HJ_MAP1(hj_tan, std::tan)
+HJ_MAP1(hj_sqrt, std::sqrt)
+HJ_MAP1(hj_abs, std::fabs)
+HJ_MAP1(hj_floor, std::floor)
+HJ_MAP1(hj_ceil, std::ceil)
+HJ_MAP2(hj_atan2, std::atan2)
+HJ_MAP2(hj_pow, std::pow)
+HJ_MAP2(hj_fmod, std::fmod)
+HJ_MAP2(hj_nextafter, std::nextafter)
+inline L hj_abs(L a) {{ return a < 0 ? -a : a; }}
+inline L hj_isfinite(D a) {{ L r; for (int l = 0; l < W; ++l) r[l] = std::isfinite(a[l]) ? -1 : 0; return r; }}
 // XLA's float max/min: NaN in either operand propagates
-inline double hj_max(double a, double b) {{ return (a != a || a >= b) ? a : b; }}
-inline double hj_min(double a, double b) {{ return (a != a || a <= b) ? a : b; }}
-inline double hj_sign(double a) {{ return (a != a || a == 0.0) ? a : std::copysign(1.0, a); }}
-inline int32_t hj_max(int32_t a, int32_t b) {{ return a >= b ? a : b; }}
-inline int32_t hj_min(int32_t a, int32_t b) {{ return a <= b ? a : b; }}
-inline int32_t hj_sign(int32_t a) {{ return (a > 0) - (a < 0); }}
+inline D hj_max(D a, D b) {{ return ((a != a) | (a >= b)) ? a : b; }}
+inline D hj_min(D a, D b) {{ return ((a != a) | (a <= b)) ? a : b; }}
+inline L hj_max(L a, L b) {{ return a >= b ? a : b; }}
+inline L hj_min(L a, L b) {{ return a <= b ? a : b; }}
+inline D hj_sign(D a) {{
+  D r;
+  for (int l = 0; l < W; ++l) r[l] = (a[l] != a[l] || a[l] == 0.0) ? a[l] : std::copysign(1.0, a[l]);
+  return r;
+}}
+inline L hj_sign(L a) {{ return (a < 0) - (a > 0); }}
 // XLA's float -> integer conversion: NaN -> 0, saturating at the integer's range
 template <typename I>
-inline I hj_f2i(double a) {{
-  if (a != a) return I(0);
-  if (a <= static_cast<double>(std::numeric_limits<I>::min())) return std::numeric_limits<I>::min();
-  if (a >= static_cast<double>(std::numeric_limits<I>::max())) return std::numeric_limits<I>::max();
-  return static_cast<I>(a);
+inline L hj_f2i(D a) {{
+  L r;
+  for (int l = 0; l < W; ++l) {{
+    const double x = a[l];
+    r[l] = x != x ? 0 : x <= static_cast<double>(std::numeric_limits<I>::min()) ? std::numeric_limits<I>::min()
+         : x >= static_cast<double>(std::numeric_limits<I>::max()) ? std::numeric_limits<I>::max() : static_cast<I>(x);
+  }}
+  return r;
 }}
+inline D hj_ld(const double* const* p, int64_t k) {{ D r; for (int l = 0; l < W; ++l) r[l] = p[l][k]; return r; }}
+inline L hj_ld(const int32_t* const* p, int64_t k) {{ L r; for (int l = 0; l < W; ++l) r[l] = p[l][k]; return r; }}
+inline L hj_ld(const int64_t* const* p, int64_t k) {{ L r; for (int l = 0; l < W; ++l) r[l] = p[l][k]; return r; }}
+inline L hj_ld(const bool* const* p, int64_t k) {{ L r; for (int l = 0; l < W; ++l) r[l] = p[l][k] ? -1 : 0; return r; }}
+inline void hj_st(double* const* p, int64_t k, D v, int n) {{ for (int l = 0; l < n; ++l) p[l][k] = v[l]; }}
+inline void hj_st(int32_t* const* p, int64_t k, L v, int n) {{ for (int l = 0; l < n; ++l) p[l][k] = static_cast<int32_t>(v[l]); }}
+inline void hj_st(int64_t* const* p, int64_t k, L v, int n) {{ for (int l = 0; l < n; ++l) p[l][k] = v[l]; }}
+inline void hj_st(bool* const* p, int64_t k, L v, int n) {{ for (int l = 0; l < n; ++l) p[l][k] = v[l] != 0; }}
 
 constexpr int kIn = {n_in};
 constexpr int kOut = {n_out};
@@ -505,18 +664,21 @@ ffi::Error walk(int64_t threads, ffi::RemainingArgs args, ffi::RemainingRets ret
       return ffi::Error::InvalidArgument("hpcjax native walk: output " + std::to_string(i) + " has the wrong size");
     outs[i] = (*r)->untyped_data();
   }}
-  // lanes split into contiguous blocks, one per thread: a lane's arithmetic is the same
-  // whichever thread runs it and whatever the batch
-  const int64_t nt = threads < 1 ? 1 : (threads > lanes ? (lanes > 0 ? lanes : 1) : threads);
+  // groups of W lanes split into contiguous blocks, one per thread
+  const int64_t groups = (lanes + W - 1) / W;
+  const int64_t nt = threads < 1 ? 1 : (threads > groups ? (groups > 0 ? groups : 1) : threads);
   auto run = [&](int64_t lo, int64_t hi) {{
-    for (int64_t lane = lo; lane < hi; ++lane) walk_lane(lane, ins, outs);
+    for (int64_t g = lo; g < hi; ++g) {{
+      const int64_t first = g * W;
+      walk_group(first, static_cast<int>(lanes - first < W ? lanes - first : W), ins, outs);
+    }}
   }};
   if (nt == 1) {{
-    run(0, lanes);
+    run(0, groups);
   }} else {{
     std::vector<std::thread> pool;
-    for (int64_t k = 1; k < nt; ++k) pool.emplace_back(run, lanes * k / nt, lanes * (k + 1) / nt);
-    run(0, lanes / nt);
+    for (int64_t k = 1; k < nt; ++k) pool.emplace_back(run, groups * k / nt, groups * (k + 1) / nt);
+    run(0, groups / nt);
     for (auto& th : pool) th.join();
   }}
   return ffi::Error::Success();

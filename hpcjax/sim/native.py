@@ -30,6 +30,7 @@ FLAGS = ("-std=c++17", "-O2", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contra
 COMPILER_ENV = "HPCJAX_CXX"  # the compiler to use (default: g++ on PATH)
 CACHE_ENV = "HPCJAX_KERNEL_CACHE"
 THREADS_ENV = "HPCJAX_NATIVE_THREADS"  # lanes split over this many threads inside one call (default 1)
+WIDTH_ENV = "HPCJAX_NATIVE_WIDTH"  # lanes per vector group (default 4; 1 is the scalar loop; the same bits)
 
 
 class CompilerMissing(RuntimeError):
@@ -57,6 +58,16 @@ def _compiler_version(cxx: str) -> str:
     return p.stdout.splitlines()[0] if p.stdout else cxx
 
 
+def _arch_flags() -> tuple[str, ...]:
+    """-mavx2 where this CPU has AVX2 (4 doubles per instruction; without it GCC splits the
+    lane vectors into SSE2 halves). No -mfma: IEEE operations round the same in any width."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return ()
+    return ("-mavx2",) if " avx2" in flags else ()
+
+
 def build(source: str) -> Path:
     """The shared library of `source`, compiled into the cache unless it is there."""
     cxx = compiler()
@@ -66,7 +77,8 @@ def build(source: str) -> Path:
             f"(install g++, set {COMPILER_ENV}, or use SimConfig(backend='analytic'))")
     import jaxlib
 
-    key = hashlib.sha256("\n".join([source, jaxlib.__version__, _compiler_version(cxx), " ".join(FLAGS)]).encode()).hexdigest()[:24]
+    flags = FLAGS + _arch_flags()
+    key = hashlib.sha256("\n".join([source, jaxlib.__version__, _compiler_version(cxx), " ".join(flags)]).encode()).hexdigest()[:24]
     out = cache_dir() / f"walk_{key}.so"
     if out.exists():
         return out
@@ -75,7 +87,7 @@ def build(source: str) -> Path:
         src = Path(tmp) / "walk.cc"
         src.write_text(source)
         so = Path(tmp) / "walk.so"
-        cmd = [cxx, *FLAGS, "-I", jax.ffi.include_dir(), str(src), "-o", str(so)]
+        cmd = [cxx, *flags, "-I", jax.ffi.include_dir(), str(src), "-o", str(so)]
         p = subprocess.run(cmd, capture_output=True, text=True)
         if p.returncode != 0:
             raise RuntimeError(f"compiling the native walk failed ({' '.join(cmd)}):\n{p.stderr[-4000:]}")
@@ -94,15 +106,25 @@ def _target(source: str, symbol: str) -> str:
     return symbol
 
 
-def threads() -> int:
-    v = os.environ.get(THREADS_ENV, "1")
+def _positive(env: str, default: str, hi: int) -> int:
+    v = os.environ.get(env, default)
     try:
         n = int(v)
     except ValueError:
         n = 0
-    if n < 1:
-        raise ValueError(f"{THREADS_ENV}={v!r}: expected a positive integer")
+    if not 1 <= n <= hi:
+        raise ValueError(f"{env}={v!r}: expected an integer from 1 to {hi}")
     return n
+
+
+def threads() -> int:
+    """Threads one kernel call splits its lanes over (HPCJAX_NATIVE_THREADS, default 1)."""
+    return _positive(THREADS_ENV, "1", 256)
+
+
+def width() -> int:
+    """Lanes per vector group (HPCJAX_NATIVE_WIDTH, default 4)."""
+    return _positive(WIDTH_ENV, "4", 16)
 
 
 def _sds(x):
@@ -110,16 +132,20 @@ def _sds(x):
     return jax.ShapeDtypeStruct(np.shape(x), x.dtype)
 
 
-def scan(step, params, init, xs):
-    """`lax.scan(lambda c, x: step(params, c, x), init, xs)` as one native kernel per call.
+def scan(step, consts, params, init, xs):
+    """`lax.scan(lambda c, x: step(consts, params, c, x), init, xs)` as one native kernel per call.
 
-    params: a pytree; its concrete leaves are compiled into the kernel as constants, its
-    traced leaves are inputs. Returns (final carry, ys) like lax.scan. It vmaps
+    consts: a pytree compiled into the kernel (its leaves must be concrete: the model, the
+    configuration); params: a pytree of the kernel's inputs (traced or not: one kernel for
+    every value). Returns (final carry, ys) like lax.scan. It vmaps
     (`vmap_method="broadcast_all"`: every input gets the batch dimensions) and jits."""
-    leaves, ptree = jax.tree.flatten(params)
-    traced = [i for i, x in enumerate(leaves) if isinstance(x, jax.core.Tracer)]
-    consts = {i: np.asarray(x) if not isinstance(x, (int, float, bool)) else x for i, x in enumerate(leaves)
-              if i not in set(traced)}
+    c_tree_leaves, ktree = jax.tree.flatten(consts)
+    traced = [x for x in c_tree_leaves if isinstance(x, jax.core.Tracer)]
+    if traced:
+        raise ValueError(f"native.scan: consts must be concrete, got {len(traced)} traced leaves "
+                         f"(pass them in params instead)")
+    fixed = [np.asarray(x) for x in c_tree_leaves]
+    p_leaves, ptree = jax.tree.flatten(params)
     c_leaves, ctree = jax.tree.flatten(init)
     x_leaves, xtree = jax.tree.flatten(xs)
     ticks = {np.shape(x)[0] for x in x_leaves}
@@ -129,12 +155,8 @@ def scan(step, params, init, xs):
     ytree = []
 
     def flat_step(p, c, x):
-        full = list(leaves)
-        for i, v in zip(traced, p):
-            full[i] = v
-        for i, v in consts.items():
-            full[i] = v
-        c1, y = step(jax.tree.unflatten(ptree, full), jax.tree.unflatten(ctree, c), jax.tree.unflatten(xtree, x))
+        c1, y = step(jax.tree.unflatten(ktree, fixed), jax.tree.unflatten(ptree, p), jax.tree.unflatten(ctree, c),
+                     jax.tree.unflatten(xtree, x))
         c1_leaves, c1tree = jax.tree.flatten(c1)
         if c1tree != ctree:
             raise ValueError(f"native.scan: the step's carry changes structure from {ctree} to {c1tree}")
@@ -142,21 +164,20 @@ def scan(step, params, init, xs):
         ytree.append(yt)
         return c1_leaves + y_leaves
 
-    p_avals = [_sds(leaves[i]) for i in traced]
+    p_avals = [_sds(x) for x in p_leaves]
     c_avals = [_sds(x) for x in c_leaves]
     x_avals = [jax.ShapeDtypeStruct(np.shape(x)[1:], _sds(x).dtype) for x in x_leaves]
     source, symbol, y_avals = _generate(flat_step, p_avals, c_avals, x_avals, n)
     name = _target(source, symbol)
     out_types = c_avals + [jax.ShapeDtypeStruct((n,) + a.shape, a.dtype) for a in y_avals]
     call = jax.ffi.ffi_call(name, out_types, vmap_method="broadcast_all")
-    args = [leaves[i] for i in traced] + c_leaves + x_leaves
-    outs = call(*args, threads=np.int64(threads()))
+    outs = call(*p_leaves, *c_leaves, *x_leaves, threads=np.int64(threads()))
     carry = jax.tree.unflatten(ctree, outs[: len(c_avals)])
     return carry, jax.tree.unflatten(ytree[-1], outs[len(c_avals):])
 
 
 def _generate(flat_step, p_avals, c_avals, x_avals, ticks):
     """The C++ source, its handler's symbol (named by the source's hash) and ys' avals."""
-    src, y_avals = codegen.scan_source(flat_step, p_avals, c_avals, x_avals, ticks, "HPCJAX_SYMBOL")
+    src, y_avals = codegen.scan_source(flat_step, p_avals, c_avals, x_avals, ticks, "HPCJAX_SYMBOL", width())
     symbol = "hpcjax_walk_" + hashlib.sha256(src.encode()).hexdigest()[:16]
     return src.replace("HPCJAX_SYMBOL", symbol), symbol, y_avals
