@@ -149,29 +149,43 @@ def jax_bench(batches, repeats: int, devices: int = 1, backend: str = "analytic"
         device = _describe(jax.devices()[0])
 
     out = {"evals_per_s": {}, "compile_s": {}, "first_call_s": {}, "best_call_s": {}, "valid_frac": {}}
+    # the native kernel also with its lanes split over every core inside one call (1 device)
+    thread_counts = (1, os.cpu_count() or 1) if backend == "native" and devices == 1 and (os.cpu_count() or 1) > 1 else (1,)
+    if len(thread_counts) > 1:
+        out["evals_per_s_threads"], out["threads"] = {}, thread_counts[-1]
     for b in batches:
         if devices > 1 and b % devices:
             continue
         x = np.array(imps[:b])
         x = jax.device_put(x, sharding) if sharding is not None else jax.device_put(x)
-        # a fresh function per batch size: nothing traced or compiled before is reused
-        fn = jax.jit(jax.vmap(lambda imp: rollout.evaluate(w, cfg, task, imp)))
-        t0 = time.perf_counter()
-        compiled = fn.lower(x).compile(opts)
-        t1 = time.perf_counter()
-        g = jax.block_until_ready(compiled(x))
-        t2 = time.perf_counter()
-        best = math.inf
-        for _ in range(max(1, repeats)):
-            s = time.perf_counter()
-            jax.block_until_ready(compiled(x))
-            best = min(best, time.perf_counter() - s)
-        k = str(b)
-        out["compile_s"][k] = t1 - t0
-        out["first_call_s"][k] = t2 - t0
-        out["best_call_s"][k] = best
-        out["evals_per_s"][k] = b / best
-        out["valid_frac"][k] = float(np.mean(np.asarray(g.valid)))
+        for nt in thread_counts:
+            os.environ["HPCJAX_NATIVE_THREADS"] = str(nt)  # read when the kernel call is traced
+            one = jax.vmap(lambda imp: rollout.evaluate(w, cfg, task, imp))
+            if backend == "native" and sharding is not None:
+                # a custom call is not partitioned by XLA: each device runs its own rows
+                one = jax.shard_map(one, mesh=sharding.mesh, in_specs=sharding.spec, out_specs=sharding.spec)
+            # a fresh function per batch size: nothing traced or compiled before is reused
+            fn = jax.jit(one)
+            t0 = time.perf_counter()
+            compiled = fn.lower(x).compile(opts)
+            t1 = time.perf_counter()
+            g = jax.block_until_ready(compiled(x))
+            t2 = time.perf_counter()
+            best = math.inf
+            for _ in range(max(1, repeats)):
+                s = time.perf_counter()
+                jax.block_until_ready(compiled(x))
+                best = min(best, time.perf_counter() - s)
+            k = str(b)
+            if nt > 1:
+                out["evals_per_s_threads"][k] = b / best
+                continue
+            out["compile_s"][k] = t1 - t0
+            out["first_call_s"][k] = t2 - t0
+            out["best_call_s"][k] = best
+            out["evals_per_s"][k] = b / best
+            out["valid_frac"][k] = float(np.mean(np.asarray(g.valid)))
+    os.environ.pop("HPCJAX_NATIVE_THREADS", None)
     out["device"] = device
     out["compiler_options"] = opts
     out["peak_rss_mb"] = peak_rss_mb(hwm=devices > 1)
@@ -192,7 +206,8 @@ def jax_bench_2dev(plan: dict, repeats: int, cache: bool, timeout: float = 1800.
     env["JAX_PLATFORMS"] = "cpu"
     cmd = [sys.executable, str(Path(__file__).resolve()), "--devices", "2", "--json", "--repeats", str(repeats),
            "--backends", ",".join(plan), "--batches", ",".join(map(str, plan.get("analytic", [1]))),
-           "--mjx-batches", ",".join(map(str, plan.get("mjx", [1])))]
+           "--mjx-batches", ",".join(map(str, plan.get("mjx", [1]))),
+           "--native-batches", ",".join(map(str, plan.get("native", [1])))]
     if cache:
         cmd.append("--cache")
     p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
@@ -253,10 +268,17 @@ def table(res: dict) -> str:
         lines += ["", f"backend {name}:", f"{'batch':>6} {'compile s':>10} {'evals/s':>10} {'evals/s 2dev':>13} {'vs analytic':>12}"]
         for k in b["evals_per_s"]:
             e2 = f"{b['evals_per_s_2dev'][k]:13.1f}" if k in b.get("evals_per_s_2dev", {}) else f"{'-':>13}"
-            r = res.get("mjx_vs_analytic_by_batch", {}).get(k)
+            r = res.get(f"{name}_vs_analytic_by_batch", {}).get(k)
             lines.append(f"{k:>6} {b['compile_s'][k]:10.2f} {b['evals_per_s'][k]:10.1f} {e2} {r if r is None else f'{r:12.3f}'}")
     if res.get("mjx_vs_analytic") is not None:
         lines.append(f"best MJX / analytic at the same batch size: {res['mjx_vs_analytic']:.3f}")
+    if res.get("native_vs_analytic") is not None:
+        nat = res["native"]
+        if nat.get("evals_per_s_threads"):
+            lines.append(f"native, 1 device, {nat['threads']} threads: " + ", ".join(
+                f"batch {k}: {v:.1f}" for k, v in nat["evals_per_s_threads"].items()) + " evals/s")
+        lines.append(f"best native: {res['native_best_evals_per_s']:.1f} evals/s = {res['native_vs_analytic']:.2f}x the best "
+                     f"closed form, {res['native_vs_peer']:.1f}x the peer")
     p = res["peer"]
     lines += [
         "",
@@ -278,7 +300,7 @@ def plot(res: dict, path) -> Path:
     import matplotlib.ticker
 
     fig, ax = plt.subplots(figsize=(7.5, 4.8))
-    colours = {"analytic": "tab:blue", "mjx": "tab:orange"}
+    colours = {"analytic": "tab:blue", "native": "tab:green", "mjx": "tab:orange"}
     for name in res["backends"]:
         b = res[name]
         for key, style, label in (("evals_per_s", "-o", "1 device"), ("evals_per_s_2dev", "--s", "2 host devices")):
@@ -306,9 +328,9 @@ def plot(res: dict, path) -> Path:
 
 def parse_backends(s: str):
     out = [x.strip() for x in s.split(",") if x.strip()]
-    bad = [x for x in out if x not in ("analytic", "mjx")]
+    bad = [x for x in out if x not in ("analytic", "native", "mjx")]
     if not out or bad or len(set(out)) != len(out):
-        raise argparse.ArgumentTypeError(f"backends: a comma-separated subset of analytic,mjx, got {s!r}")
+        raise argparse.ArgumentTypeError(f"backends: a comma-separated subset of analytic,native,mjx, got {s!r}")
     return out
 
 
@@ -328,8 +350,11 @@ def main(argv=None):
     ap.add_argument("--peer-rounds", type=int, default=PEER_ROUNDS, help="timed peer rounds (best is kept)")
     ap.add_argument("--workers", type=int, default=None, help="peer processes (default os.cpu_count())")
     ap.add_argument("--cache", action="store_true", help="allow the persistent JAX compilation cache")
-    ap.add_argument("--backends", type=parse_backends, default=["analytic", "mjx"], help="simulator backends to measure, in order")
+    ap.add_argument("--backends", type=parse_backends, default=["analytic", "native", "mjx"],
+                    help="simulator backends to measure, in order (native: the closed form as one C++ kernel)")
     ap.add_argument("--mjx-batches", type=parse_batches, default=None, help="batch sizes for the mjx backend (default: --batches)")
+    ap.add_argument("--native-batches", type=parse_batches, default=None,
+                    help="batch sizes for the native backend (default: --batches)")
     ap.add_argument("--png", default=None, help="write the scaling figure here (default without --json: benchmarks/rollout_scaling.png)")
     ap.add_argument("--xla-options", choices=("engine", "default"), default="engine",
                     help="compile options: the engine's (what trials run with, default) or XLA's defaults")
@@ -337,7 +362,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     if a.xla_options == "default":
         os.environ[OPTIONS_ENV] = "default"
-    plan = {b: (a.mjx_batches or a.batches) if b == "mjx" else a.batches for b in a.backends}
+    plan = {b: {"mjx": a.mjx_batches, "native": a.native_batches}.get(b) or a.batches for b in a.backends}
 
     if not a.cache:
         os.environ["HPCJAX_NO_CACHE"] = "1"  # before hpcjax is imported
@@ -395,6 +420,20 @@ def main(argv=None):
         res[b] = {k: ones[b][k] for k in ("evals_per_s", "compile_s", "first_call_s", "best_call_s", "valid_frac")}
         res[b]["evals_per_s_2dev"] = twos[b]["evals_per_s"]
         res[b]["compile_s_2dev"] = twos[b]["compile_s"]
+        if "evals_per_s_threads" in ones[b]:
+            res[b]["evals_per_s_threads"] = ones[b]["evals_per_s_threads"]
+            res[b]["threads"] = ones[b]["threads"]
+    if "native" in plan and "analytic" in plan:
+        # the native kernel's best (1 or 2 devices, 1 or all threads) against the closed form's
+        # best and the peer, all from this run
+        nat = res["native"]
+        best_nat = max(v for key in ("evals_per_s", "evals_per_s_2dev", "evals_per_s_threads") for v in nat.get(key, {}).values())
+        best_ana = max(v for key in ("evals_per_s", "evals_per_s_2dev") for v in res["analytic"].get(key, {}).values())
+        res["native_best_evals_per_s"] = best_nat
+        res["native_vs_analytic"] = best_nat / best_ana
+        res["native_vs_peer"] = best_nat / peer["evals_per_s"]
+        ea, en = res["analytic"]["evals_per_s"], nat["evals_per_s"]
+        res["native_vs_analytic_by_batch"] = {k: en[k] / ea[k] for k in en if k in ea}
     if "mjx" in plan and "analytic" in plan:
         ea, em = res["analytic"]["evals_per_s"], res["mjx"]["evals_per_s"]
         common = [k for k in em if k in ea]

@@ -31,7 +31,7 @@ def bench_run(tmp_path_factory):
     png = tmp_path_factory.mktemp("bench") / "scaling.png"
     p = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "rollout.py"), "--json",
-         "--batches", ",".join(BATCHES), "--mjx-batches", ",".join(MJX_BATCHES), "--repeats", "1",
+         "--batches", ",".join(BATCHES), "--mjx-batches", ",".join(MJX_BATCHES), "--native-batches", "4", "--repeats", "1",
          "--peer-evals", "2", "--png", str(png)],
         cwd=ROOT, capture_output=True, text=True, timeout=900,
     )
@@ -47,7 +47,7 @@ def bench_json(bench_run):
 @pytest.mark.long  # the long tier: the benchmark run itself (its contract)
 def test_both_backends_side_by_side(bench_json):
     r = bench_json
-    assert r["backend"] == "analytic" and r["backends"] == ["analytic", "mjx"]
+    assert r["backend"] == "analytic" and r["backends"] == ["analytic", "native", "mjx"]
     assert r["analytic"]["evals_per_s"] == r["evals_per_s"]  # the top level is the analytic backend's
     m = r["mjx"]
     for key in ("evals_per_s", "compile_s", "first_call_s", "best_call_s"):
@@ -58,6 +58,22 @@ def test_both_backends_side_by_side(bench_json):
     assert r["mjx_vs_analytic"] == pytest.approx(r["mjx_vs_analytic_by_batch"]["4"])
     # the same walks: both backends find the same gaits valid
     assert m["valid_frac"]["4"] == r["valid_frac"]["4"]
+
+
+@pytest.mark.long  # the long tier: the benchmark run itself (its contract)
+def test_native_kernel_beside_closed_form(bench_json):
+    """The native kernel is measured in the same run: 1 device, all cores as threads, 2 devices;
+    its best against the closed form's best and the peer; the same walks valid."""
+    r = bench_json
+    n = r["native"]
+    for key in ("evals_per_s", "compile_s", "evals_per_s_2dev"):
+        assert sorted(n[key]) == ["4"] and all(_positive(v) for v in n[key].values()), key
+    best = max(v for key in ("evals_per_s", "evals_per_s_2dev", "evals_per_s_threads") for v in n.get(key, {}).values())
+    assert r["native_best_evals_per_s"] == pytest.approx(best)
+    best_ana = max(list(r["evals_per_s"].values()) + list(r["evals_per_s_2dev"].values()))
+    assert r["native_vs_analytic"] == pytest.approx(best / best_ana)
+    assert r["native_vs_peer"] == pytest.approx(best / r["peer_evals_per_s"])
+    assert n["valid_frac"]["4"] == r["valid_frac"]["4"]
 
 
 @pytest.mark.long  # the long tier: the benchmark run itself (its contract)

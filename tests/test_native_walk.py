@@ -3,6 +3,12 @@ as one CPU kernel per call) against the JAX closed form it is generated from: tr
 relative, the same phases, features, status and validity, over the +-10 % and +-20 % starting
 impedances on every task; and a lane's bits are its own (alone, at any position of any batch,
 on any number of threads)."""
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -18,6 +24,7 @@ pytestmark = pytest.mark.skipif(not native.available(), reason="no C++ compiler 
 
 SETS = {s: np.loadtxt(REFERENCE / f"initial_impedances_{s}.csv", delimiter=",", skiprows=1) for s in ("pm10", "pm20")}
 TRACE_RTOL = 1e-9
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _trace_rel(a, b):
@@ -32,12 +39,12 @@ def _trace_rel(a, b):
     return float(d.max()) if d.size else 0.0
 
 
-def _feature_close(a, b):
-    """Elementwise |a - b| <= 1e-9 max(|a|, |b|) + 1e-12 (the floor for errors near zero), the same NaNs."""
+def _feature_close(a, b, rtol=TRACE_RTOL):
+    """Elementwise |a - b| <= rtol max(|a|, |b|) + 1e-12 (the floor for errors near zero), the same NaNs."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     same_nan = np.array_equal(np.isnan(a), np.isnan(b))
     a, b = np.nan_to_num(a), np.nan_to_num(b)
-    ok = np.abs(a - b) <= TRACE_RTOL * np.maximum(np.abs(a), np.abs(b)) + 1e-12
+    ok = np.abs(a - b) <= rtol * np.maximum(np.abs(a), np.abs(b)) + 1e-12
     return same_nan and bool(ok.all()), float(np.max(np.abs(a - b))) if a.size else 0.0
 
 
@@ -49,16 +56,19 @@ def _walks(backend, task, imps, actions, keys):
         tr = rollout.simulate(w, cfg, t, imp, a)
         return tr, rollout.gait_features(cfg, tr, k)
 
-    return jax.jit(jax.vmap(one))(task, imps, actions, keys)
+    args = (task, jnp.asarray(imps), jnp.asarray(actions), keys)
+    # the engine's options (one vector code path per lane), what every trial runs with
+    return jax.jit(jax.vmap(one)).lower(*args).compile(engine.compiler_options())(*args)
 
 
-def _compare(name, ref, nat):
-    """Assert the native walk equals the closed form; the largest differences found."""
+def _compare(name, ref, nat, rtol=TRACE_RTOL):
+    """Assert the native walk equals the closed form (traces and float features to rtol);
+    the largest differences found."""
     (tr_a, g_a), (tr_n, g_n) = ref, nat
     worst = {}
     for k in ("q", "foot_load", "foot", "hip"):
         worst[k] = _trace_rel(getattr(tr_a, k), getattr(tr_n, k))
-        assert worst[k] <= TRACE_RTOL, f"{name}: trace {k} differs by {worst[k]:.3g} of its size"
+        assert worst[k] <= rtol, f"{name}: trace {k} differs by {worst[k]:.3g} of its size"
     assert np.array_equal(np.asarray(tr_a.phase), np.asarray(tr_n.phase)), f"{name}: phases differ"
     for path, a in jax.tree_util.tree_flatten_with_path(g_a)[0]:
         b = g_n
@@ -67,29 +77,75 @@ def _compare(name, ref, nat):
         a, b = np.asarray(a), np.asarray(b)
         key = jax.tree_util.keystr(path)
         if np.issubdtype(a.dtype, np.floating):
-            ok, worst[key] = _feature_close(a, b)
+            ok, worst[key] = _feature_close(a, b, rtol)
             assert ok, f"{name}: feature {key} differs by {worst[key]:.3g}"
         else:
             assert np.array_equal(a, b), f"{name}: {key} differs: {a[a != b][:5]} vs {b[a != b][:5]}"
     return worst
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("task_name", sorted(tasks.TASKS))
-def test_native_walk_equals_closed_form(task_name):
-    """Every starting impedance of both sets, with a human action and a sensor-noise key per
-    lane, on one task: the native walk equals the closed form (traces to 1e-9 relative, the
-    same phases, every feature to 1e-9, status, validity and reason the same)."""
+def _all_tasks(backends):
+    """{task: {backend: (trace, gait)}} over both starting sets, a human action and a
+    sensor-noise key per lane (the task traced, as in sweeps and reproductions)."""
     imps = np.concatenate([SETS["pm10"], SETS["pm20"]])
     n = len(imps)
     actions = np.linspace(-0.05, 0.05, n)
     keys = jax.random.split(jax.random.key(7), n)
-    task = tasks.stack([tasks.get(task_name)] * n)
-    ref = _walks("analytic", task, imps, actions, keys)
-    nat = _walks("native", task, imps, actions, keys)
-    worst = _compare(task_name, ref, nat)
-    print(task_name, {k: f"{v:.2e}" for k, v in worst.items() if v})
-    assert np.asarray(ref[1].valid).any(), f"{task_name}: no valid walk, the comparison says little"
+    out = {}
+    for name in sorted(tasks.TASKS):
+        task = tasks.stack([tasks.get(name)] * n)
+        out[name] = {b: jax.tree.map(np.asarray, _walks(b, task, imps, actions, keys)) for b in backends}
+    return out
+
+
+def _no_fma_run(out):
+    """(child process) Both backends on every task, saved flat to `out`."""
+    flat = {}
+    for name, r in _all_tasks(("analytic", "native")).items():
+        for b, tree in r.items():
+            for path, x in jax.tree_util.tree_flatten_with_path(tree)[0]:
+                flat[f"{name}|{b}|{jax.tree_util.keystr(path)}"] = np.asarray(x)
+    np.savez(out, **flat)
+
+
+def _no_fma(tmp_path) -> dict:
+    """_no_fma_run in a process whose XLA is held to AVX: no fused multiply-adds, so XLA
+    rounds every operation on its own, as the kernel does."""
+    out = tmp_path / "nofma.npz"
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_cpu_max_isa=AVX").strip()
+    code = f"import sys; sys.path.insert(0, 'tests'); import conftest, test_native_walk as t; t._no_fma_run({str(out)!r})"
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=1500)
+    assert r.returncode == 0, r.stderr[-3000:]
+    with np.load(out) as z:
+        return {k: z[k] for k in z.files}
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="xla_cpu_max_isa is an x86 flag")
+def test_native_walk_equals_closed_form(tmp_path):
+    """Every task, both starting sets (60 impedances), a human action and a sensor-noise key
+    per lane, the task traced.
+
+    1. Against the closed form compiled without fused multiply-adds: bit for bit, every
+       trace, feature, status and flag.
+    2. Against the closed form as XLA compiles it by default (with FMA where the CPU has
+       it): the same phases, status, validity, reasons and transition lists; traces and
+       float features within 1e-9 of their size, or, on the tasks whose walk amplifies a
+       last-bit difference, within 4x the closed form's own move between its FMA and
+       no-FMA compilations (a reference defined to that spread can be met no closer)."""
+    nofma = _no_fma(tmp_path)
+    ana = [k for k in nofma if "|analytic|" in k]
+    assert len(ana) > 7 * 20
+    for k in ana:
+        assert np.array_equal(nofma[k], nofma[k.replace("|analytic|", "|native|")], equal_nan=True), f"{k}: not bit-identical"
+    for name, r in _all_tasks(("analytic", "native")).items():
+        spread = max(_trace_rel(r["analytic"][0].q, nofma[f"{name}|analytic|[0].q"]),
+                     _trace_rel(r["analytic"][0].foot_load, nofma[f"{name}|analytic|[0].foot_load"]))
+        rtol = max(TRACE_RTOL, 4 * spread)
+        worst = _compare(name, r["analytic"], r["native"], rtol)
+        print(f"{name}: closed form FMA vs no-FMA {spread:.2e}; native vs closed form", {k: f"{v:.2e}" for k, v in worst.items() if v})
+        assert r["analytic"][1].valid.any(), f"{name}: no valid walk, the comparison says little"
 
 
 def test_native_walk_equals_closed_form_level_quick():
@@ -167,6 +223,15 @@ def test_codegen_refuses_what_it_cannot_generate():
     step = lambda k, p, c, x: (jnp.cumsum(c * x), c[0])
     with pytest.raises(NotImplementedError, match="cumsum"):
         jax.jit(lambda c, x: native.scan(step, (), (), c, x))(np.ones(3), np.ones((4, 3)))
+
+
+def test_native_lanes_same_bits_scalar_or_vector(monkeypatch):
+    """The kernel with 1 lane per group (scalar code) and with 4 (vector code) gives the same bits."""
+    imps = SETS["pm10"][:5]
+    monkeypatch.setenv(native.WIDTH_ENV, "1")
+    scalar = _native_trace(imps)
+    monkeypatch.setenv(native.WIDTH_ENV, "4")
+    assert np.array_equal(scalar, _native_trace(imps))
 
 
 def test_native_walk_unbatched_and_eager():

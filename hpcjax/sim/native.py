@@ -30,7 +30,7 @@ FLAGS = ("-std=c++17", "-O2", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contra
 COMPILER_ENV = "HPCJAX_CXX"  # the compiler to use (default: g++ on PATH)
 CACHE_ENV = "HPCJAX_KERNEL_CACHE"
 THREADS_ENV = "HPCJAX_NATIVE_THREADS"  # lanes split over this many threads inside one call (default 1)
-WIDTH_ENV = "HPCJAX_NATIVE_WIDTH"  # lanes per vector group (default 4; 1 is the scalar loop; the same bits)
+WIDTH_ENV = "HPCJAX_NATIVE_WIDTH"  # lanes per vector group (default 2; 1 is the scalar loop; the same bits)
 
 
 class CompilerMissing(RuntimeError):
@@ -123,8 +123,9 @@ def threads() -> int:
 
 
 def width() -> int:
-    """Lanes per vector group (HPCJAX_NATIVE_WIDTH, default 4)."""
-    return _positive(WIDTH_ENV, "4", 16)
+    """Lanes per vector group (HPCJAX_NATIVE_WIDTH, default 2: measured fastest of 1, 2, 4 here, the
+    libm calls per lane dominating at 4)."""
+    return _positive(WIDTH_ENV, "2", 16)
 
 
 def _sds(x):
