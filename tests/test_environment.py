@@ -171,25 +171,32 @@ def test_provenance_record():
 
 
 def test_simulate_mjx_backend_gives_the_default_features(capsys):
-    """`hpcjax simulate --backend mjx --json` equals the closed-form backend's output."""
+    """`hpcjax simulate --backend mjx --json` (and `--backend native`, where a C++ compiler
+    is found) equals the closed-form backend's output."""
+    from hpcjax.sim import native
+
+    backends = ("analytic", "mjx") + (("native",) if native.available() else ())
     out = {}
-    for backend in ("analytic", "mjx"):
+    for backend in backends:
         assert cli.main(["simulate", "--impedance", "target", "--backend", backend, "--json"]) == 0
         out[backend] = json.loads(capsys.readouterr().out)
-    a, m = out["analytic"], out["mjx"]
-    assert a["valid"] and m["valid"]
-    assert a["status"] == m["status"]
     flat = lambda d, p="": {f"{p}{k}": v for k0, v0 in d.items() for k, v in (flat(v0, f"{k0}.").items()
                             if isinstance(v0, dict) else [(k0, v0)])}
-    fa, fm = flat(a), flat(m)
-    assert fa.keys() == fm.keys()
-    for k in fa:
-        if isinstance(fa[k], (int, float)) and not isinstance(fa[k], bool):
-            np.testing.assert_allclose(fm[k], fa[k], rtol=0, atol=1e-8, err_msg=k)
-        elif isinstance(fa[k], list):
-            np.testing.assert_allclose(np.asarray(fm[k], float), np.asarray(fa[k], float), rtol=0, atol=1e-8, err_msg=k)
-        else:
-            assert fm[k] == fa[k], k
+    a = out["analytic"]
+    for other in backends[1:]:
+        m = out[other]
+        assert a["valid"] and m["valid"]
+        assert a["status"] == m["status"]
+        fa, fm = flat(a), flat(m)
+        assert fa.keys() == fm.keys()
+        for k in fa:
+            if isinstance(fa[k], (int, float)) and not isinstance(fa[k], bool):
+                np.testing.assert_allclose(fm[k], fa[k], rtol=0, atol=1e-8, err_msg=f"{other}: {k}")
+            elif isinstance(fa[k], list):
+                np.testing.assert_allclose(np.asarray(fm[k], float), np.asarray(fa[k], float), rtol=0, atol=1e-8,
+                                           err_msg=f"{other}: {k}")
+            else:
+                assert fm[k] == fa[k], f"{other}: {k}"
 
 
 def _env_without_devices(**extra):

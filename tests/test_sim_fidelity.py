@@ -112,10 +112,14 @@ def test_task_features_match_opensim(task, impedance, path):
     """`hpcjax simulate --task T --impedance I --json` against OpenSim on the same task:
     peaks 0.5 deg, durations 0.01, stance 5 ms, steps 1 cm, heel strikes 5 ms, knee RMS 0.5 deg;
     on the runs of the new task options also speed 0.02 m/s and knee extension 0.5 deg."""
+    check_task_against_opensim(task, impedance, path)
+
+
+def check_task_against_opensim(task, impedance, path, backend="analytic"):
     import json
 
     run = json.loads(path.read_text())["result"]
-    d, trace = task_study.simulate(task, impedance)
+    d, trace = task_study.simulate(task, impedance, backend)
     assert d["valid"] and d["invalid_reason"] == "valid", d["invalid_reason"]
     err = task_study.compare(d, trace, run, task_study.step_frame(task))
     assert err["opensim_valid"], (path.name, "OpenSim's walk is invalid")

@@ -58,17 +58,17 @@ def opensim_refs():
     return refs
 
 
-@functools.lru_cache(maxsize=1)
-def _program():
+@functools.lru_cache(maxsize=None)
+def _program(backend: str = "analytic"):
     """One compiled walk for every task (the task is a traced argument): trace, clean features
-    and the gait-lab measures, as `hpcjax simulate --json` computes them."""
+    and the gait-lab measures, as `hpcjax simulate --json` computes them (on `backend`)."""
     import jax
 
     from hpcjax.env import rollout
     from hpcjax.report import gait as gait_report
     from hpcjax.sim import model
 
-    w, cfg = model.load(), rollout.SimConfig()
+    w, cfg = model.load(), rollout.SimConfig(backend=backend)
 
     def run(task, imp):
         tr = rollout.simulate(w, cfg, task, imp, 0.0)
@@ -78,7 +78,7 @@ def _program():
     return jax.jit(run)
 
 
-def simulate(task: str, impedance: list) -> tuple[dict, np.ndarray]:
+def simulate(task: str, impedance: list, backend: str = "analytic") -> tuple[dict, np.ndarray]:
     """What `hpcjax simulate --task T --impedance ... --json --trace-csv` gives (its JSON and the
     trace CSV's columns), through one program compiled for all tasks."""
     import jax
@@ -92,7 +92,7 @@ def simulate(task: str, impedance: list) -> tuple[dict, np.ndarray]:
         imp = np.asarray(t.intact)
     else:
         imp = io.parse_impedance(impedance[0], int(impedance[2]) if len(impedance) > 2 else None)
-    tr, g, walk = jax.tree.map(np.asarray, _program()(t, np.asarray(imp, np.float64)))
+    tr, g, walk = jax.tree.map(np.asarray, _program(backend)(t, np.asarray(imp, np.float64)))
     d = gait_report.gait_dict(g)
     d.update(gait_report.walk_dict(*walk, valid=d["valid"]))
     trace = np.column_stack([tr.t, tr.q[:, 3], tr.q[:, 2]])  # t, prosthetic (R) knee, intact (L) knee
