@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from hpcjax.data import REFERENCE
 from hpcjax.env import rollout
 from hpcjax.run import engine
-from hpcjax.sim import model, native, tasks
+from hpcjax.sim import codegen, model, native, tasks
 
 pytestmark = pytest.mark.skipif(not native.available(), reason="no C++ compiler for the native walk")
 
@@ -216,6 +216,27 @@ def test_kernel_lanes_and_codegen_rules():
     one = jax.jit(jax.vmap(lambda s, k, x: native.scan(step, (a, m), (), (s, k), x)))(s0[1:2], k0[1:2], xs[1:2])
     for r, n in zip(jax.tree.leaves(one), jax.tree.leaves(nat)):
         assert np.array_equal(np.asarray(r)[0], np.asarray(n)[1])
+
+
+def test_shadow_values_are_what_the_kernel_computes():
+    """codegen.shadow_values (NumPy, operation by operation) gives the kernel's bits for one
+    step of the walk's own tick, from a state mid-stride."""
+    w = model.load()
+    cfg = rollout.SimConfig(backend="native")
+    task = tasks.get("ramp")
+    imp = jnp.stack([jnp.asarray(task.intact), jnp.asarray(SETS["pm20"][4])])
+    amp = jnp.ones(2)
+    knees = rollout.fsic.KneeState(phase=jnp.array([0, 2], jnp.int32), rate_avg=jnp.array([-0.3, 0.7]))
+    carry = (jnp.array([0.3, 0.93, -0.4, -0.1]), jnp.array([1.2, 0.05, -2.0, 1.5]), knees)
+    path = jnp.array([[[0.3, -0.2], [1.1, -0.9], [-3.0, 4.0]]])
+    params = (task, imp, amp, jnp.zeros(()))
+    step = lambda k, p, c, x: rollout._tick(*k, *p, None, c, x)
+    kernel = jax.jit(lambda c, x: native.scan(step, (w, cfg), params, c, x[None]))(carry, path)
+    shadow = codegen.shadow_values(lambda p, c, x: rollout._tick(w, cfg, *p, None, c, x), params, carry, path)
+    got = jax.tree.leaves(kernel[0]) + [np.asarray(y)[0] for y in jax.tree.leaves(kernel[1])]
+    assert len(got) == len(shadow)
+    for g, s in zip(got, shadow):
+        assert np.array_equal(np.asarray(g), s), (g, s)
 
 
 def test_codegen_refuses_what_it_cannot_generate():
