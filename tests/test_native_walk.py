@@ -273,6 +273,17 @@ def test_missing_compiler_is_named(monkeypatch):
         native.build("int main() { return 0; }")
 
 
+def test_simulate_without_a_compiler_stops_in_one_line(monkeypatch, capsys):
+    """`hpcjax simulate --backend native` where no compiler is found: exit 2, one line naming it."""
+    from hpcjax import cli
+
+    monkeypatch.setenv(native.COMPILER_ENV, "no-such-c++-compiler")
+    monkeypatch.setattr(native, "_REGISTERED", {})  # as in a fresh process: the kernel must be built
+    assert cli.main(["simulate", "--impedance", "target", "--backend", "native", "--json"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no-such-c++-compiler" in err[0] and "backend='analytic'" in err[0], err
+
+
 def test_bad_threads_is_named(monkeypatch):
     monkeypatch.setenv(native.THREADS_ENV, "two")
     with pytest.raises(ValueError, match="HPCJAX_NATIVE_THREADS=.two.: expected an integer"):

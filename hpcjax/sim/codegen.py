@@ -487,21 +487,19 @@ def scan_source(step, params, carry, x, ticks: int, symbol: str, width: int = 4)
     ShapeDtypeStructs of one step's slice of xs (its inputs hold `ticks` of them). Returns
     (source, ys avals of one step). The handler's inputs: params, carry, xs; its outputs: the
     final carry, then ys (ticks, ...) each; every input and output has leading batch
-    dimensions (any number, the same for all), so that `vmap_method="broadcast_all"` holds."""
+    dimensions (any number, the same for all), as `vmap_method="broadcast_all"` gives them."""
     closed = jax.make_jaxpr(step)(params, carry, x)
     n_p, n_c = len(params), len(carry)
     em = _Emitter()
     ins, loads_p, loads_c = [], [], []
     for i, a in enumerate(params):
         el = np.empty(a.shape, object)
-        ct = _CTYPE[np.dtype(a.dtype)]
         for k, idx in enumerate(np.ndindex(a.shape)):
             loads_p.append(f"const {_VTYPE[np.dtype(a.dtype)]} p{i}_{k} = hj_ld(P{i}, {k});")
             el[idx] = Sym(f"p{i}_{k}", a.dtype, True)
         ins.append(el)
     for i, a in enumerate(carry):
         el = np.empty(a.shape, object)
-        ct = _CTYPE[np.dtype(a.dtype)]
         for k, idx in enumerate(np.ndindex(a.shape)):
             loads_c.append(f"{_VTYPE[np.dtype(a.dtype)]} c{i}_{k} = hj_ld(C{i}, {k});")
             el[idx] = Sym(f"c{i}_{k}", a.dtype, False)
@@ -509,14 +507,11 @@ def scan_source(step, params, carry, x, ticks: int, symbol: str, width: int = 4)
     loads_x = []
     for i, a in enumerate(x):
         el = np.empty(a.shape, object)
-        ct = _CTYPE[np.dtype(a.dtype)]
         for k, idx in enumerate(np.ndindex(a.shape)):
             loads_x.append(f"const {_VTYPE[np.dtype(a.dtype)]} x{i}_{k} = hj_ld(X{i}, t * {_size(a)} + {k});")
             el[idx] = Sym(f"x{i}_{k}", a.dtype, False)
         ins.append(el)
-    # the step's inputs are (params, carry, x) as three lists
-    flat_in = ins
-    outs = em.jaxpr(closed, flat_in)
+    outs = em.jaxpr(closed, ins)  # the jaxpr's inputs: params, carry, x, flattened in that order
     out_avals = [v.aval for v in closed.jaxpr.outvars]
     new_c, ys = outs[:n_c], outs[n_c:]
     y_avals = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in out_avals[n_c:]]
@@ -529,7 +524,6 @@ def scan_source(step, params, carry, x, ticks: int, symbol: str, width: int = 4)
             stores_y.append(f"hj_st(Y{i}, t * {_size(a)} + {k}, {em.ref(e, a.dtype)}, n);")
     temps = []
     for i, (c, a) in enumerate(zip(new_c, carry)):
-        ct = _CTYPE[np.dtype(a.dtype)]
         for k, e in enumerate(c.reshape(-1)):
             temps.append(f"const {_VTYPE[np.dtype(a.dtype)]} n{i}_{k} = {em.ref(e, a.dtype)};")
             updates.append(f"c{i}_{k} = n{i}_{k};")

@@ -7,8 +7,10 @@ The shared library is cached in `cache_dir()` (HPCJAX_KERNEL_CACHE, else
 ~/.cache/hpcjax/kernels) under a hash of the generated source, the compiler's version and
 flags and the jaxlib version, so a second process loads it instead of compiling. The flags
 keep IEEE order (-O2 -fno-fast-math -ffp-contract=off: no reassociation, no fused multiply-add)
-and every lane is the same scalar code in a loop over lanes, so a lane's bits do not depend on
-its neighbours or the batch size.
+and every operation is elementwise over a group of lanes, so a lane's bits do not depend on
+its neighbours, its group, the thread or the batch size. The kernel's inputs are broadcast to
+the batch (`vmap_method="broadcast_all"`); XLA does not partition a custom call, so on several
+devices it runs inside a `shard_map` (as the engine's programs do).
 """
 from __future__ import annotations
 
@@ -33,8 +35,9 @@ THREADS_ENV = "HPCJAX_NATIVE_THREADS"  # lanes split over this many threads insi
 WIDTH_ENV = "HPCJAX_NATIVE_WIDTH"  # lanes per vector group (default 2; 1 is the scalar loop; the same bits)
 
 
-class CompilerMissing(RuntimeError):
-    """No C++ compiler for the native kernel."""
+class CompilerMissing(ValueError):
+    """No C++ compiler for the native kernel: SimConfig(backend="native") cannot run here
+    (a ValueError, so the commands report it in one line, as a bad setting)."""
 
 
 def compiler() -> str | None:
