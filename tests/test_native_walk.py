@@ -284,6 +284,13 @@ def test_simulate_without_a_compiler_stops_in_one_line(monkeypatch, capsys):
     assert len(err) == 1 and "no-such-c++-compiler" in err[0] and "backend='analytic'" in err[0], err
 
 
+def test_native_is_refused_off_the_cpu(monkeypatch):
+    """On a GPU the closed form is the path: the native backend says so instead of failing in XLA."""
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    with pytest.raises(ValueError, match="CPU only.*'gpu'.*backend='analytic'"):
+        rollout.simulate(model.load(), rollout.SimConfig(backend="native"), tasks.get("level"), SETS["pm10"][0])
+
+
 def test_bad_threads_is_named(monkeypatch):
     monkeypatch.setenv(native.THREADS_ENV, "two")
     with pytest.raises(ValueError, match="HPCJAX_NATIVE_THREADS=.two.: expected an integer"):

@@ -143,6 +143,9 @@ def scan(step, consts, params, init, xs):
     configuration); params: a pytree of the kernel's inputs (traced or not: one kernel for
     every value). Returns (final carry, ys) like lax.scan. It vmaps
     (`vmap_method="broadcast_all"`: every input gets the batch dimensions) and jits."""
+    if jax.default_backend() != "cpu":
+        raise ValueError(f"SimConfig(backend='native') runs on the CPU only, JAX's default backend here is "
+                         f"{jax.default_backend()!r}: use backend='analytic' (the closed form) on a GPU")
     c_tree_leaves, ktree = jax.tree.flatten(consts)
     traced = [x for x in c_tree_leaves if isinstance(x, jax.core.Tracer)]
     if traced:
