@@ -43,6 +43,11 @@ def sim_cfg():
 @pytest.fixture(scope="session")
 def simulate_batch(walker, sim_cfg):
     """jit(vmap(simulate)) on the level task; one compile per batch shape."""
+    return make_simulate_batch(walker, sim_cfg)
+
+
+def make_simulate_batch(walker, sim_cfg):
+    """imps (B, 12) -> (traces, gait features) on the level task, as NumPy."""
     f = jax.jit(jax.vmap(lambda imp: rollout.simulate(walker, sim_cfg, tasks.get("level"), imp)))
 
     def run(imps):

@@ -609,8 +609,12 @@ class TestSignals:
         """From the package's first line under the command (argv[0] "hpcjax"): importing the
         command line's modules is covered too. os.kill runs the handler before it returns (it
         checks for signals to its own process), so a line after it runs only if the signal did
-        not stop the process: it exits 99, which the test refuses."""
-        child = ("import os, signal, sys\nsys.argv[0] = 'hpcjax'\nimport hpcjax\n"
+        not stop the process: it exits 99, which the test refuses. The child starts from Python's
+        defaults: a shell's background job (`cmd &`, nohup) inherits SIGINT and SIGHUP ignored, which
+        the guard rightly leaves alone."""
+        child = ("import os, signal, sys\nsignal.signal(signal.SIGINT, signal.default_int_handler)\n"
+                 "signal.signal(signal.SIGHUP, signal.SIG_DFL)\nsignal.signal(signal.SIGTERM, signal.SIG_DFL)\n"
+                 "sys.argv[0] = 'hpcjax'\nimport hpcjax\n"
                  f"os.kill(os.getpid(), {int(sig)})\nsys.exit(99)\n")
         p = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, cwd=ROOT, timeout=120)
         assert p.returncode == code, p.stderr

@@ -1,11 +1,9 @@
 """The OpenSim fidelity tests of tests/test_sim_fidelity.py, run on the native walk
 (SimConfig.backend="native")."""
-import jax
-import numpy as np
 import pytest
 
 from hpcjax.env import rollout
-from hpcjax.sim import native, tasks
+from hpcjax.sim import native
 from test_sim_fidelity import (  # noqa: F401 (collected here with this module's fixtures)
     TASK_REFS, check_task_against_opensim, opensim_batch, test_features_match_opensim,
     test_matches_authors_traces, test_sensitivity_signs)
@@ -21,14 +19,9 @@ def sim_cfg():
 @pytest.fixture(scope="module")
 def simulate_batch(walker, sim_cfg):
     """conftest's simulate_batch on the native walk."""
-    f = jax.jit(jax.vmap(lambda imp: rollout.simulate(walker, sim_cfg, tasks.get("level"), imp)))
+    import conftest
 
-    def run(imps):
-        tr = f(np.asarray(imps, dtype=np.float64))
-        g = jax.jit(jax.vmap(lambda t: rollout.gait_features(sim_cfg, t)))(tr)
-        return jax.tree.map(np.asarray, tr), jax.tree.map(np.asarray, g)
-
-    return run
+    return conftest.make_simulate_batch(walker, sim_cfg)
 
 
 @pytest.mark.parametrize("task,impedance,path", TASK_REFS, ids=[p.stem for _, _, p in TASK_REFS])

@@ -43,14 +43,14 @@ def test_the_judged_study_ships_the_chosen_settings(name, budget):
     assert Path(spec.impedances[0].file).name == f"initial_impedances_{'pm20' if 'pm20' in name else 'pm10'}.csv"
     assert spec.steps == budget and set(spec.algos) == set(tuner_study.ALGOS)
     assert {spec.cfg_for(g).human for g in spec.groups} == set(tuner_study.HUMANS)
-    assert sorted(set(spec.impedances[0].rows.tolist())) == list(range(10)) and len(spec.seeds) == 16
+    assert sorted(set(spec.impedances[0].rows)) == list(range(10)) and len(spec.seeds) == 16
     for g in spec.groups:
         learn = spec.cfg_for(g).learn
         for t in tuner_study.TUNERS:
             for key, value in chosen[t][str(budget)]["chosen"].items():
                 assert getattr(learn, key.split(".")[1]) == pytest.approx(value), (g.id, t, key)
     tune = specs.for_sweep(tuner_tuning.sweep_file("oneplusone", budget))
-    assert sorted(set(tune.impedances[0].rows.tolist())) == list(range(10, 20))
+    assert sorted(set(tune.impedances[0].rows)) == list(range(10, 20))
 
 
 def test_the_rule_takes_the_most_successful_then_the_safer_then_the_smaller_step():

@@ -365,12 +365,13 @@ def figure(data: dict, path: Path) -> Path:
                 Line2D([], [], color="0.3", marker="o", ls="none",
                        label="kept-impedance success after 50 and 300 walks,\nClopper–Pearson 95 % (its own sweep)")]
     axes[len(studies)].legend(handles=handles, loc="center", fontsize=9, frameon=False)
-    fig.suptitle("Learners (solid) and black-box tuners (dashed), walk for walk. Converged: every phase in the band "
-                 "in ≥ 7 of the last 10 walks while tuning.\nKept impedance: the final impedance walked 10× with "
-                 "sensor noise, every phase in the band in ≥ 7 of them", fontsize=10)
+    fig.suptitle("Learners (solid) and black-box tuners (dashed, each at its budget's chosen settings), walk for walk, "
+                 "under each human.\nConverged: every phase in the band in ≥ 7 of the last 10 walks while tuning. "
+                 "Kept impedance: the final impedance walked 10× with sensor noise,\nevery phase in the band in ≥ 7 of "
+                 "them", fontsize=10)
     from hpcjax.io import save_figure
 
-    save_figure(fig, path, dpi=110, rect=(0, 0, 1, 0.94))
+    save_figure(fig, path, dpi=110, rect=(0, 0, 1, 0.92))
     return path
 
 

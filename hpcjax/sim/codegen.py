@@ -398,33 +398,13 @@ class _Emitter:
         raise NotImplementedError(f"codegen: no C++ rule for the primitive {name!r}")
 
     def scatter(self, eqn, ins, add):
-        op, indices, upd = ins
-        if not all(_is_const(e) for e in indices.reshape(-1)):
-            return None
-        indices = np.array(indices.tolist(), dtype=eqn.invars[1].aval.dtype).reshape(indices.shape)
-        targets = scalarise._np_scatter_targets(op.shape, indices, upd.shape, eqn.params)
-        if targets is None:
-            return None
-        out = op.reshape(-1).copy()
-        flat = upd.reshape(-1)
-        dt = eqn.outvars[0].aval.dtype
-        for k, t in enumerate(targets):
-            if t >= 0:
-                out[t] = self.scalar("add", {}, [out[t], flat[k]], [dt, dt], dt) if add else flat[k]
-        return [out.reshape(op.shape)]
+        return scalarise.scatter_by(eqn, ins, add, _is_const,
+                                    lambda a, b, dt: self.scalar("add", {}, [a, b], [dt, dt], dt))
 
     def dot(self, eqn, ins):
         """dot_general as a sum over the contracted index in order, from zero (scalarise's rule)."""
-        lhs, rhs = ins
-        (lc, rc), (lb, rb) = eqn.params["dimension_numbers"]
-        lf = [i for i in range(lhs.ndim) if i not in lc and i not in lb]
-        rf = [i for i in range(rhs.ndim) if i not in rc and i not in rb]
-        l = np.transpose(lhs, (*lb, *lf, *lc))
-        r = np.transpose(rhs, (*rb, *rf, *rc))
-        bs = l.shape[: len(lb)]
-        lfs, rfs = l.shape[len(lb): len(lb) + len(lf)], r.shape[len(rb): len(rb) + len(rf)]
-        nb, nl, nr, nc = math.prod(bs), math.prod(lfs), math.prod(rfs), math.prod(l.shape[len(lb) + len(lf):])
-        l, r = l.reshape(nb, nl, nc), r.reshape(nb, nr, nc)
+        l, r, shape = scalarise.dot_operands(eqn, *ins)
+        (nb, nl, nc), nr = l.shape, r.shape[1]
         dl, dr, dt = eqn.invars[0].aval.dtype, eqn.invars[1].aval.dtype, eqn.outvars[0].aval.dtype
         out = np.empty((nb, nl, nr), object)
         for b in range(nb):
@@ -435,7 +415,7 @@ class _Emitter:
                         m = self.scalar("mul", {}, [l[b, i, c], r[b, j, c]], [dl, dr], dt)
                         s = self.scalar("add", {}, [s, m], [dt, dt], dt)
                     out[b, i, j] = s
-        return [out.reshape(bs + lfs + rfs)]
+        return [out.reshape(shape)]
 
     def reduce(self, eqn, ins, op):
         (x,) = ins

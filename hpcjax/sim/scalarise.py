@@ -270,9 +270,12 @@ def _np_scatter_targets(op_shape, idx, upd_shape, params):
     return out
 
 
-def _scatter(eqn, ins, add: bool):
+def scatter_by(eqn, ins, add: bool, constant, add_scalar):
+    """scatter(-add) with constant indices element by element: None when an index is not
+    constant(e); add_scalar(a, b, dtype) adds two elements (this module's evaluation, or the
+    native walk's generator, hpcjax.sim.codegen)."""
     op, indices, upd = ins
-    if not _all_const([indices]):
+    if not all(constant(e) for e in indices.reshape(-1)):
         return None
     indices = np.array(indices.tolist(), dtype=eqn.invars[1].aval.dtype).reshape(indices.shape)
     targets = _np_scatter_targets(op.shape, indices, upd.shape, eqn.params)
@@ -283,12 +286,18 @@ def _scatter(eqn, ins, add: bool):
     dtype = eqn.outvars[0].aval.dtype
     for k, t in enumerate(targets):
         if t >= 0:
-            out[t] = _scalar("add", lax.add_p, {}, [out[t], uflat[k]], [dtype, dtype], dtype) if add else uflat[k]
+            out[t] = add_scalar(out[t], uflat[k], dtype) if add else uflat[k]
     return [out.reshape(op.shape)]
 
 
-def _dot(eqn, ins):
-    lhs, rhs = ins
+def _scatter(eqn, ins, add: bool):
+    return scatter_by(eqn, ins, add, _is_const,
+                      lambda a, b, dt: _scalar("add", lax.add_p, {}, [a, b], [dt, dt], dt))
+
+
+def dot_operands(eqn, lhs, rhs):
+    """dot_general's operands as (batch, free, contracted) arrays: (l (nb, nl, nc), r (nb, nr, nc),
+    the output's shape); the generator of the native walk (hpcjax.sim.codegen) reads them too."""
     (lc, rc), (lb, rb) = eqn.params["dimension_numbers"]
     lf = [i for i in range(lhs.ndim) if i not in lc and i not in lb]
     rf = [i for i in range(rhs.ndim) if i not in rc and i not in rb]
@@ -297,7 +306,12 @@ def _dot(eqn, ins):
     bs = l.shape[: len(lb)]
     lfs, rfs = l.shape[len(lb): len(lb) + len(lf)], r.shape[len(rb): len(rb) + len(rf)]
     nb, nl, nr, nc = math.prod(bs), math.prod(lfs), math.prod(rfs), math.prod(l.shape[len(lb) + len(lf):])
-    l, r = l.reshape(nb, nl, nc), r.reshape(nb, nr, nc)
+    return l.reshape(nb, nl, nc), r.reshape(nb, nr, nc), bs + lfs + rfs
+
+
+def _dot(eqn, ins):
+    l, r, shape = dot_operands(eqn, *ins)
+    (nb, nl, nc), nr = l.shape, r.shape[1]
     dl, dr = eqn.invars[0].aval.dtype, eqn.invars[1].aval.dtype
     dt = eqn.outvars[0].aval.dtype
     out = np.empty((nb, nl, nr), object)
@@ -309,7 +323,7 @@ def _dot(eqn, ins):
                     m = _scalar("mul", lax.mul_p, {}, [l[b, i, c], r[b, j, c]], [dl, dr], dt)
                     s = _scalar("add", lax.add_p, {}, [s, m], [dt, dt], dt)
                 out[b, i, j] = s
-    return [out.reshape(bs + lfs + rfs)]
+    return [out.reshape(shape)]
 
 
 def _reduce(eqn, ins, name):
