@@ -1,8 +1,9 @@
-"""C++ of a scan, generated from the jaxpr of its step.
+"""C++ statements of a scan's step, generated from its jaxpr (the loop and the FFI handler
+around them: hpcjax.sim.kernel_source).
 
-`scan_source(step, params, carry, xs)` traces `step(params, carry, x) -> (carry, y)` for one
-lane (unbatched) and writes the C++ of a loop over the steps that does the same scalar
-operations in the same order: every array is an object array of scalars (as in
+`kernel_source.scan_source(step, params, carry, xs)` traces `step(params, carry, x) -> (carry, y)`
+for one lane (unbatched); `Emitter` writes the C++ that does the same scalar operations in the
+same order: every array is an object array of scalars (as in
 `hpcjax.sim.scalarise`), data movement with constant indices is bookkeeping at generation
 time, each arithmetic element becomes one C++ statement on W lanes side by side (GCC vector
 types; every operation elementwise, libm per element, so a lane's bits do not depend on its
@@ -10,7 +11,7 @@ group). The one source of the physics stays the JAX functions. Statements that r
 step's parameters are hoisted out of the loop, equal statements computed once (both exact).
 
 XLA does not compute a jaxpr exactly as written: its algebraic simplifier rewrites some
-operations in ways that round differently (`_Emitter.xla_rewrite` applies those rules as XLA
+operations in ways that round differently (`Emitter.xla_rewrite` applies those rules as XLA
 does), and on a CPU with FMA, LLVM fuses some products into the sums they feed. The code here
 rounds each operation on its own (compiled with -ffp-contract=off), so it equals the XLA
 program compiled without FMA bit for bit, and the default one to its fused multiply-adds.
@@ -31,12 +32,12 @@ import numpy as np
 
 from hpcjax.sim import scalarise
 
-_CTYPE = {np.dtype(np.float64): "double", np.dtype(np.int32): "int32_t", np.dtype(np.bool_): "bool",
+CTYPE = {np.dtype(np.float64): "double", np.dtype(np.int32): "int32_t", np.dtype(np.bool_): "bool",
           np.dtype(np.int64): "int64_t"}
 
 # the lane types of the generated code: W lanes of double (D) and of 64-bit integers (L: the
 # comparison masks, -1 / 0, which also hold booleans, and the int32 values)
-_VTYPE = {np.dtype(np.float64): "D", np.dtype(np.int32): "L", np.dtype(np.bool_): "L", np.dtype(np.int64): "L"}
+VTYPE = {np.dtype(np.float64): "D", np.dtype(np.int32): "L", np.dtype(np.bool_): "L", np.dtype(np.int64): "L"}
 
 _BINARY = {"add": "({a} + {b})", "add_any": "({a} + {b})", "sub": "({a} - {b})", "mul": "({a} * {b})",
            "div": "({a} / {b})", "lt": "({a} < {b})", "le": "({a} <= {b})", "gt": "({a} > {b})",
@@ -90,7 +91,7 @@ def literal(x, dtype) -> str:
     if dtype == np.bool_:
         return "true" if bool(x) else "false"
     if np.issubdtype(dtype, np.integer):
-        return f"{_CTYPE[dtype]}({int(x)})"
+        return f"{CTYPE[dtype]}({int(x)})"
     v = float(x)
     if math.isnan(v):
         return "NAN"
@@ -116,7 +117,7 @@ def _array(x):
     return a
 
 
-class _Emitter:
+class Emitter:
     def __init__(self, shadow: bool = False):
         self.shadow = shadow
         self.rank0 = False  # the operation at hand is on scalars (XLA rewrites some of those further)
@@ -131,7 +132,7 @@ class _Emitter:
             return x.name
         dtype = np.dtype(dtype)
         lit = literal(-1 if (dtype == np.bool_ and bool(x)) else x, np.int64 if dtype == np.bool_ else dtype)
-        return self.emit(f"hj_c<{_VTYPE[dtype]}>({lit})", dtype, True).name
+        return self.emit(f"hj_c<{VTYPE[dtype]}>({lit})", dtype, True).name
 
     def emit(self, expr: str, dtype, inv: bool, op: str = "", args: tuple = ()) -> Sym:
         key = (expr, np.dtype(dtype).str)
@@ -139,7 +140,7 @@ class _Emitter:
             return self.memo[key]
         name = f"v{self.count}"
         self.count += 1
-        (self.hoisted if inv else self.body).append(f"const {_VTYPE[np.dtype(dtype)]} {name} = {expr};")
+        (self.hoisted if inv else self.body).append(f"const {VTYPE[np.dtype(dtype)]} {name} = {expr};")
         s = Sym(name, dtype, inv, op, args)
         self.memo[key] = s
         return s
@@ -220,7 +221,7 @@ class _Emitter:
             if src == np.bool_:
                 return self.emit(f"(-{r[0]})", out, inv)
             if np.issubdtype(src, np.floating):
-                return self.emit(f"hj_f2i<{_CTYPE[out]}>({r[0]})", out, inv)
+                return self.emit(f"hj_f2i<{CTYPE[out]}>({r[0]})", out, inv)
             return self.emit(r[0], out, inv)  # int32 <-> int64: the lanes hold both
         if name == "rem":
             if np.issubdtype(out, np.integer):
@@ -338,7 +339,7 @@ class _Emitter:
             elif name == "rem":
                 r = np.fmod(a[0], a[1])
             elif name == "integer_pow":
-                e = _Emitter()
+                e = Emitter()
                 r = e.integer_pow(a[0][()], params["y"], out)
             elif name == "clamp":
                 r = np.minimum(np.maximum(a[1], a[0]), a[2])
@@ -398,41 +399,17 @@ class _Emitter:
         raise NotImplementedError(f"codegen: no C++ rule for the primitive {name!r}")
 
     def scatter(self, eqn, ins, add):
-        return scalarise.scatter_by(eqn, ins, add, _is_const,
-                                    lambda a, b, dt: self.scalar("add", {}, [a, b], [dt, dt], dt))
+        return scalarise.scatter_by(eqn, ins, add, _is_const, lambda a, b, dt: self._pair("add", a, b, [dt, dt], dt))
+
+    def _pair(self, op, a, b, dtypes, out):
+        return self.scalar(op, {}, [a, b], dtypes, out)
 
     def dot(self, eqn, ins):
         """dot_general as a sum over the contracted index in order, from zero (scalarise's rule)."""
-        l, r, shape = scalarise.dot_operands(eqn, *ins)
-        (nb, nl, nc), nr = l.shape, r.shape[1]
-        dl, dr, dt = eqn.invars[0].aval.dtype, eqn.invars[1].aval.dtype, eqn.outvars[0].aval.dtype
-        out = np.empty((nb, nl, nr), object)
-        for b in range(nb):
-            for i in range(nl):
-                for j in range(nr):
-                    s = np.zeros((), dt)[()]
-                    for c in range(nc):
-                        m = self.scalar("mul", {}, [l[b, i, c], r[b, j, c]], [dl, dr], dt)
-                        s = self.scalar("add", {}, [s, m], [dt, dt], dt)
-                    out[b, i, j] = s
-        return [out.reshape(shape)]
+        return scalarise.dot_by(eqn, ins, self._pair)
 
     def reduce(self, eqn, ins, op):
-        (x,) = ins
-        axes = tuple(eqn.params["axes"])
-        keep = [i for i in range(x.ndim) if i not in axes]
-        xt = np.transpose(x, keep + list(axes))
-        oshape = xt.shape[: len(keep)]
-        xt = xt.reshape(oshape + (-1,))
-        dt = eqn.outvars[0].aval.dtype
-        out = np.empty(oshape, object)
-        for i in np.ndindex(oshape):
-            vals = xt[i]
-            s = vals[0]
-            for e in vals[1:]:
-                s = self.scalar(op, {}, [s, e], [dt, dt], dt)
-            out[i] = s
-        return [out]
+        return scalarise.reduce_by(eqn, ins, op, self._pair)
 
     def jaxpr(self, closed, ins):
         jaxpr = closed.jaxpr if hasattr(closed, "jaxpr") else closed
@@ -455,98 +432,11 @@ class _Emitter:
         return [read(v) for v in jaxpr.outvars]
 
 
-def _size(aval) -> int:
-    return int(math.prod(aval.shape))
-
-
-def scan_source(step, params, carry, x, ticks: int, symbol: str, width: int = 4):
-    """C++ (an XLA FFI handler named `symbol`) of `lax.scan(lambda c, x: step(params, c, x), carry, xs)`
-    for one lane, run over the batch in groups of `width` lanes.
-
-    params, carry: lists of ShapeDtypeStructs (every one a kernel input); x: the
-    ShapeDtypeStructs of one step's slice of xs (its inputs hold `ticks` of them). Returns
-    (source, ys avals of one step). The handler's inputs: params, carry, xs; its outputs: the
-    final carry, then ys (ticks, ...) each; every input and output has leading batch
-    dimensions (any number, the same for all), as `vmap_method="broadcast_all"` gives them."""
-    closed = jax.make_jaxpr(step)(params, carry, x)
-    n_p, n_c = len(params), len(carry)
-    em = _Emitter()
-    ins, loads_p, loads_c = [], [], []
-    for i, a in enumerate(params):
-        el = np.empty(a.shape, object)
-        for k, idx in enumerate(np.ndindex(a.shape)):
-            loads_p.append(f"const {_VTYPE[np.dtype(a.dtype)]} p{i}_{k} = hj_ld(P{i}, {k});")
-            el[idx] = Sym(f"p{i}_{k}", a.dtype, True)
-        ins.append(el)
-    for i, a in enumerate(carry):
-        el = np.empty(a.shape, object)
-        for k, idx in enumerate(np.ndindex(a.shape)):
-            loads_c.append(f"{_VTYPE[np.dtype(a.dtype)]} c{i}_{k} = hj_ld(C{i}, {k});")
-            el[idx] = Sym(f"c{i}_{k}", a.dtype, False)
-        ins.append(el)
-    loads_x = []
-    for i, a in enumerate(x):
-        el = np.empty(a.shape, object)
-        for k, idx in enumerate(np.ndindex(a.shape)):
-            loads_x.append(f"const {_VTYPE[np.dtype(a.dtype)]} x{i}_{k} = hj_ld(X{i}, t * {_size(a)} + {k});")
-            el[idx] = Sym(f"x{i}_{k}", a.dtype, False)
-        ins.append(el)
-    outs = em.jaxpr(closed, ins)  # the jaxpr's inputs: params, carry, x, flattened in that order
-    out_avals = [v.aval for v in closed.jaxpr.outvars]
-    new_c, ys = outs[:n_c], outs[n_c:]
-    y_avals = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in out_avals[n_c:]]
-    for a, b in zip(out_avals[:n_c], carry):
-        if a.shape != b.shape or np.dtype(a.dtype) != np.dtype(b.dtype):
-            raise ValueError(f"codegen: the step's carry changes from {b} to {a}")
-    stores_y, updates, finals = [], [], []
-    for i, (y, a) in enumerate(zip(ys, y_avals)):
-        for k, e in enumerate(y.reshape(-1)):
-            stores_y.append(f"hj_st(Y{i}, t * {_size(a)} + {k}, {em.ref(e, a.dtype)}, n);")
-    temps = []
-    for i, (c, a) in enumerate(zip(new_c, carry)):
-        for k, e in enumerate(c.reshape(-1)):
-            temps.append(f"const {_VTYPE[np.dtype(a.dtype)]} n{i}_{k} = {em.ref(e, a.dtype)};")
-            updates.append(f"c{i}_{k} = n{i}_{k};")
-            finals.append(f"hj_st(F{i}, {k}, c{i}_{k}, n);")
-
-    lanes = [_size(a) for a in params] + [_size(a) for a in carry] + [ticks * _size(a) for a in x]
-    out_lanes = [_size(a) for a in carry] + [ticks * _size(a) for a in y_avals]
-    in_types = [a.dtype for a in params] + [a.dtype for a in carry] + [a.dtype for a in x]
-    out_types = [a.dtype for a in carry] + [a.dtype for a in y_avals]
-    ptr = []
-    names = [f"P{i}" for i in range(n_p)] + [f"C{i}" for i in range(n_c)] + [f"X{i}" for i in range(len(x))]
-    for j, (nm, dt) in enumerate(zip(names, in_types)):
-        ct = _CTYPE[np.dtype(dt)]
-        ptr.append(f"const {ct}* {nm}[W]; for (int l = 0; l < W; ++l) {nm}[l] = static_cast<const {ct}*>(ins[{j}]) + "
-                   f"(first + (l < n ? l : n - 1)) * {lanes[j]};")
-    onames = [f"F{i}" for i in range(n_c)] + [f"Y{i}" for i in range(len(y_avals))]
-    for j, (nm, dt) in enumerate(zip(onames, out_types)):
-        ct = _CTYPE[np.dtype(dt)]
-        ptr.append(f"{ct}* {nm}[W]; for (int l = 0; l < W; ++l) {nm}[l] = static_cast<{ct}*>(outs[{j}]) + "
-                   f"(first + (l < n ? l : n - 1)) * {out_lanes[j]};")
-    ind = "\n    "
-    body = (
-        f"// lanes first .. first + n - 1 (n <= W; the group's other lanes repeat the last and are not stored)\n"
-        f"static void walk_group(int64_t first, int n, const void* const* ins, void* const* outs) {{{ind}"
-        + ind.join(ptr + loads_p + em.hoisted + loads_c)
-        + f"{ind}for (int64_t t = 0; t < {ticks}; ++t) {{{ind}    "
-        + (ind + "    ").join(loads_x + em.body + stores_y + temps + updates)
-        + f"{ind}}}{ind}" + ind.join(finals) + "\n}\n"
-    )
-    src = _TEMPLATE.format(
-        n_in=len(lanes), n_out=len(out_lanes), lanes=", ".join(map(str, lanes)),
-        out_lanes=", ".join(map(str, out_lanes)), body=body, symbol=symbol,
-        in_bytes=", ".join(str(np.dtype(d).itemsize) for d in in_types),
-        out_bytes=", ".join(str(np.dtype(d).itemsize) for d in out_types), width=width,
-    )
-    return src, y_avals
-
-
 def shadow_values(fn, *args):
     """The outputs of `fn(*args)` (concrete arrays) as the generated code computes them, in
     NumPy: the same rewrites and folds, each operation rounded on its own."""
     closed = jax.make_jaxpr(fn)(*args)
-    em = _Emitter(shadow=True)
+    em = Emitter(shadow=True)
     ins = []
     for leaf in jax.tree.leaves(args):
         a = np.asarray(leaf)
@@ -559,133 +449,3 @@ def shadow_values(fn, *args):
     outs = em.jaxpr(closed, ins)
     return [np.array([e.val if isinstance(e, Sym) else e for e in o.reshape(-1)], v.aval.dtype).reshape(o.shape)
             for o, v in zip(outs, closed.jaxpr.outvars)]
-
-
-_TEMPLATE = r"""// Generated by hpcjax.sim.codegen from the jaxpr of one step: do not edit.
-#include <cmath>
-#include <cstddef>
-#include <cstdint>
-#include <limits>
-#include <string>
-#include <thread>
-#include <vector>
-
-#include "xla/ffi/api/ffi.h"
-
-namespace ffi = xla::ffi;
-
-namespace {{
-
-// W lanes side by side; every operation is elementwise, so a lane's bits are the same
-// whichever lanes share its group
-constexpr int W = {width};
-typedef double D __attribute__((vector_size(8 * W)));
-typedef decltype(D{{}} < D{{}}) L;  // 64-bit integer lanes: masks (-1 / 0) and integers
-
-template <typename V> inline V hj_c(double v) {{ V r; for (int l = 0; l < W; ++l) r[l] = v; return r; }}
-template <> inline L hj_c<L>(double v) {{ L r; for (int l = 0; l < W; ++l) r[l] = static_cast<int64_t>(v); return r; }}
-#define HJ_MAP1(name, f) inline D name(D a) {{ D r; for (int l = 0; l < W; ++l) r[l] = f(a[l]); return r; }}
-#define HJ_MAP2(name, f) inline D name(D a, D b) {{ D r; for (int l = 0; l < W; ++l) r[l] = f(a[l], b[l]); return r; }}
-HJ_MAP1(hj_sin, std::sin)
-HJ_MAP1(hj_cos, std::cos)
-HJ_MAP1(hj_tan, std::tan)
-HJ_MAP1(hj_sqrt, std::sqrt)
-HJ_MAP1(hj_abs, std::fabs)
-HJ_MAP1(hj_floor, std::floor)
-HJ_MAP1(hj_ceil, std::ceil)
-HJ_MAP2(hj_atan2, std::atan2)
-HJ_MAP2(hj_pow, std::pow)
-HJ_MAP2(hj_fmod, std::fmod)
-HJ_MAP2(hj_nextafter, std::nextafter)
-inline L hj_abs(L a) {{ return a < 0 ? -a : a; }}
-inline L hj_isfinite(D a) {{ L r; for (int l = 0; l < W; ++l) r[l] = std::isfinite(a[l]) ? -1 : 0; return r; }}
-// XLA's float max/min: NaN in either operand propagates
-inline D hj_max(D a, D b) {{ return ((a != a) | (a >= b)) ? a : b; }}
-inline D hj_min(D a, D b) {{ return ((a != a) | (a <= b)) ? a : b; }}
-inline L hj_max(L a, L b) {{ return a >= b ? a : b; }}
-inline L hj_min(L a, L b) {{ return a <= b ? a : b; }}
-inline D hj_sign(D a) {{
-  D r;
-  for (int l = 0; l < W; ++l) r[l] = (a[l] != a[l] || a[l] == 0.0) ? a[l] : std::copysign(1.0, a[l]);
-  return r;
-}}
-inline L hj_sign(L a) {{ return (a < 0) - (a > 0); }}
-// XLA's float -> integer conversion: NaN -> 0, saturating at the integer's range
-template <typename I>
-inline L hj_f2i(D a) {{
-  L r;
-  for (int l = 0; l < W; ++l) {{
-    const double x = a[l];
-    r[l] = x != x ? 0 : x <= static_cast<double>(std::numeric_limits<I>::min()) ? std::numeric_limits<I>::min()
-         : x >= static_cast<double>(std::numeric_limits<I>::max()) ? std::numeric_limits<I>::max() : static_cast<I>(x);
-  }}
-  return r;
-}}
-inline D hj_ld(const double* const* p, int64_t k) {{ D r; for (int l = 0; l < W; ++l) r[l] = p[l][k]; return r; }}
-inline L hj_ld(const int32_t* const* p, int64_t k) {{ L r; for (int l = 0; l < W; ++l) r[l] = p[l][k]; return r; }}
-inline L hj_ld(const int64_t* const* p, int64_t k) {{ L r; for (int l = 0; l < W; ++l) r[l] = p[l][k]; return r; }}
-inline L hj_ld(const bool* const* p, int64_t k) {{ L r; for (int l = 0; l < W; ++l) r[l] = p[l][k] ? -1 : 0; return r; }}
-inline void hj_st(double* const* p, int64_t k, D v, int n) {{ for (int l = 0; l < n; ++l) p[l][k] = v[l]; }}
-inline void hj_st(int32_t* const* p, int64_t k, L v, int n) {{ for (int l = 0; l < n; ++l) p[l][k] = static_cast<int32_t>(v[l]); }}
-inline void hj_st(int64_t* const* p, int64_t k, L v, int n) {{ for (int l = 0; l < n; ++l) p[l][k] = v[l]; }}
-inline void hj_st(bool* const* p, int64_t k, L v, int n) {{ for (int l = 0; l < n; ++l) p[l][k] = v[l] != 0; }}
-
-constexpr int kIn = {n_in};
-constexpr int kOut = {n_out};
-constexpr int64_t kLane[kIn] = {{{lanes}}};
-constexpr int64_t kOutLane[kOut] = {{{out_lanes}}};
-constexpr int64_t kInBytes[kIn] = {{{in_bytes}}};
-constexpr int64_t kOutBytes[kOut] = {{{out_bytes}}};
-
-{body}
-ffi::Error walk(int64_t threads, ffi::RemainingArgs args, ffi::RemainingRets rets) {{
-  if (static_cast<int>(args.size()) != kIn || static_cast<int>(rets.size()) != kOut)
-    return ffi::Error::InvalidArgument("hpcjax native walk: expected " + std::to_string(kIn) + " inputs and " +
-                                       std::to_string(kOut) + " outputs");
-  const void* ins[kIn];
-  void* outs[kOut];
-  int64_t lanes = -1;
-  for (int i = 0; i < kIn; ++i) {{
-    auto b = args.get<ffi::AnyBuffer>(i);
-    if (b.has_error()) return b.error();
-    const int64_t n = static_cast<int64_t>(b->size_bytes()) / kInBytes[i];
-    if (lanes < 0) lanes = n / kLane[i];
-    if (n != lanes * kLane[i])
-      return ffi::Error::InvalidArgument("hpcjax native walk: input " + std::to_string(i) + " holds " +
-                                         std::to_string(n) + " elements, not " + std::to_string(lanes) +
-                                         " lanes of " + std::to_string(kLane[i]));
-    ins[i] = b->untyped_data();
-  }}
-  for (int i = 0; i < kOut; ++i) {{
-    auto r = rets.get<ffi::AnyBuffer>(i);
-    if (r.has_error()) return r.error();
-    const int64_t n = static_cast<int64_t>((*r)->size_bytes()) / kOutBytes[i];
-    if (n != lanes * kOutLane[i])
-      return ffi::Error::InvalidArgument("hpcjax native walk: output " + std::to_string(i) + " has the wrong size");
-    outs[i] = (*r)->untyped_data();
-  }}
-  // groups of W lanes split into contiguous blocks, one per thread
-  const int64_t groups = (lanes + W - 1) / W;
-  const int64_t nt = threads < 1 ? 1 : (threads > groups ? (groups > 0 ? groups : 1) : threads);
-  auto run = [&](int64_t lo, int64_t hi) {{
-    for (int64_t g = lo; g < hi; ++g) {{
-      const int64_t first = g * W;
-      walk_group(first, static_cast<int>(lanes - first < W ? lanes - first : W), ins, outs);
-    }}
-  }};
-  if (nt == 1) {{
-    run(0, groups);
-  }} else {{
-    std::vector<std::thread> pool;
-    for (int64_t k = 1; k < nt; ++k) pool.emplace_back(run, groups * k / nt, groups * (k + 1) / nt);
-    run(0, groups / nt);
-    for (auto& th : pool) th.join();
-  }}
-  return ffi::Error::Success();
-}}
-
-}}  // namespace
-
-XLA_FFI_DEFINE_HANDLER_SYMBOL({symbol}, walk,
-                              ffi::Ffi::Bind().Attr<int64_t>("threads").RemainingArgs().RemainingRets());
-"""

@@ -26,7 +26,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from hpcjax.sim import codegen
+from hpcjax.sim import kernel_source
 
 FLAGS = ("-std=c++17", "-O2", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off")
 COMPILER_ENV = "HPCJAX_CXX"  # the compiler to use (default: g++ on PATH)
@@ -185,6 +185,6 @@ def scan(step, consts, params, init, xs):
 
 def _generate(flat_step, p_avals, c_avals, x_avals, ticks):
     """The C++ source, its handler's symbol (named by the source's hash) and ys' avals."""
-    src, y_avals = codegen.scan_source(flat_step, p_avals, c_avals, x_avals, ticks, "HPCJAX_SYMBOL", width())
+    src, y_avals = kernel_source.scan_source(flat_step, p_avals, c_avals, x_avals, ticks, "HPCJAX_SYMBOL", width())
     symbol = "hpcjax_walk_" + hashlib.sha256(src.encode()).hexdigest()[:16]
     return src.replace("HPCJAX_SYMBOL", symbol), symbol, y_avals

@@ -290,14 +290,9 @@ def scatter_by(eqn, ins, add: bool, constant, add_scalar):
     return [out.reshape(op.shape)]
 
 
-def _scatter(eqn, ins, add: bool):
-    return scatter_by(eqn, ins, add, _is_const,
-                      lambda a, b, dt: _scalar("add", lax.add_p, {}, [a, b], [dt, dt], dt))
-
-
-def dot_operands(eqn, lhs, rhs):
+def _dot_operands(eqn, lhs, rhs):
     """dot_general's operands as (batch, free, contracted) arrays: (l (nb, nl, nc), r (nb, nr, nc),
-    the output's shape); the generator of the native walk (hpcjax.sim.codegen) reads them too."""
+    the output's shape)."""
     (lc, rc), (lb, rb) = eqn.params["dimension_numbers"]
     lf = [i for i in range(lhs.ndim) if i not in lc and i not in lb]
     rf = [i for i in range(rhs.ndim) if i not in rc and i not in rb]
@@ -309,8 +304,11 @@ def dot_operands(eqn, lhs, rhs):
     return l.reshape(nb, nl, nc), r.reshape(nb, nr, nc), bs + lfs + rfs
 
 
-def _dot(eqn, ins):
-    l, r, shape = dot_operands(eqn, *ins)
+def dot_by(eqn, ins, scalar):
+    """dot_general as a sum over the contracted index in order, from zero; scalar(op, a, b, dtypes,
+    out_dtype) multiplies or adds two elements (this module's evaluation, or the native walk's
+    generator, hpcjax.sim.codegen)."""
+    l, r, shape = _dot_operands(eqn, *ins)
     (nb, nl, nc), nr = l.shape, r.shape[1]
     dl, dr = eqn.invars[0].aval.dtype, eqn.invars[1].aval.dtype
     dt = eqn.outvars[0].aval.dtype
@@ -320,13 +318,25 @@ def _dot(eqn, ins):
             for j in range(nr):
                 s = np.zeros((), dt)[()]
                 for c in range(nc):
-                    m = _scalar("mul", lax.mul_p, {}, [l[b, i, c], r[b, j, c]], [dl, dr], dt)
-                    s = _scalar("add", lax.add_p, {}, [s, m], [dt, dt], dt)
+                    m = scalar("mul", l[b, i, c], r[b, j, c], [dl, dr], dt)
+                    s = scalar("add", s, m, [dt, dt], dt)
                 out[b, i, j] = s
     return [out.reshape(shape)]
 
 
-def _reduce(eqn, ins, name):
+_PRIMS = {"add": lax.add_p, "mul": lax.mul_p, "max": lax.max_p, "min": lax.min_p}
+
+
+def _pair(op, a, b, dtypes, out):
+    return _scalar(op, _PRIMS[op], {}, [a, b], dtypes, out)
+
+
+def _add(a, b, dt):
+    return _pair("add", a, b, [dt, dt], dt)
+
+
+def reduce_by(eqn, ins, op, scalar):
+    """reduce_<op> over its axes, element by element in order; scalar as dot_by's."""
     (x,) = ins
     axes = tuple(eqn.params["axes"])
     keep = [i for i in range(x.ndim) if i not in axes]
@@ -334,13 +344,12 @@ def _reduce(eqn, ins, name):
     oshape = xt.shape[: len(keep)]
     xt = xt.reshape(oshape + (-1,))
     dt = eqn.outvars[0].aval.dtype
-    prim = {"add": lax.add_p, "max": lax.max_p, "min": lax.min_p}[name]
     out = np.empty(oshape, object)
     for i in np.ndindex(oshape):
         vals = xt[i]
         s = vals[0]
         for e in vals[1:]:
-            s = _scalar(name, prim, {}, [s, e], [dt, dt], dt)
+            s = scalar(op, s, e, [dt, dt], dt)
         out[i] = s
     return [out]
 
@@ -407,7 +416,7 @@ def _constant(eqn, ins):
                         flat[i] = flat[i] + u[k] if name == "scatter-add" else u[k]
                 out = flat.reshape(arrs[0].shape)
         elif name == "dot_general":
-            out = _dot(eqn, [_objarray(a) for a in arrs])[0]
+            out = dot_by(eqn, [_objarray(a) for a in arrs], _pair)[0]
             out = np.array(out.tolist(), dt).reshape(out.shape)
         elif name in _MOVE:
             flat = arrs[0].reshape(-1)
@@ -455,13 +464,13 @@ def _eval(jaxpr, consts, args):
         elif name == "concatenate":
             outs = _concatenate(eqn, ins)
         elif name == "scatter-add":
-            outs = _scatter(eqn, ins, add=True)
+            outs = scatter_by(eqn, ins, True, _is_const, _add)
         elif name == "scatter":
-            outs = _scatter(eqn, ins, add=False)
+            outs = scatter_by(eqn, ins, False, _is_const, _add)
         elif name == "dot_general":
-            outs = _dot(eqn, ins)
+            outs = dot_by(eqn, ins, _pair)
         elif name in ("reduce_sum", "reduce_max", "reduce_min"):
-            outs = _reduce(eqn, ins, {"reduce_sum": "add", "reduce_max": "max", "reduce_min": "min"}[name])
+            outs = reduce_by(eqn, ins, {"reduce_sum": "add", "reduce_max": "max", "reduce_min": "min"}[name], _pair)
         elif name == "cumsum":
             outs = _cumsum(eqn, ins)
         if outs is None:
