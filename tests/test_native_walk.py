@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from hpcjax.data import REFERENCE
 from hpcjax.env import rollout
 from hpcjax.run import engine
-from hpcjax.sim import codegen, model, native, tasks
+from hpcjax.sim import codegen, kernel_source, model, native, tasks
 
 pytestmark = pytest.mark.skipif(not native.available(), reason="no C++ compiler for the native walk")
 
@@ -216,6 +216,32 @@ def test_kernel_lanes_and_codegen_rules():
     one = jax.jit(jax.vmap(lambda s, k, x: native.scan(step, (a, m), (), (s, k), x)))(s0[1:2], k0[1:2], xs[1:2])
     for r, n in zip(jax.tree.leaves(one), jax.tree.leaves(nat)):
         assert np.array_equal(np.asarray(r)[0], np.asarray(n)[1])
+
+
+def test_a_libm_call_reuses_an_equal_argument_only():
+    """sin(x - p) and sin((x - p) + y), next to sin(x) and sin(x + y), reuse those results where the
+    parameter p is 0 and call libm where it is not: NumPy's sines bit for bit in both lanes, and
+    the generated source shows the reuse (the walk's foot sines on level ground)."""
+    def step(k, p, c, x):
+        s = jnp.sin(c) + jnp.sin(c + x)
+        f = jnp.sin(c - p) + jnp.sin((c - p) + x)
+        return c + 0.1, (s, f)
+
+    xs = np.linspace(-2.0, 2.0, 7)
+    c0, p = np.array([0.3, -1.1]), np.array([0.0, 0.25])  # lane 0 reuses, lane 1 calls libm
+    _, (s, f) = jax.jit(jax.vmap(lambda pp, cc: native.scan(step, (), pp, cc, xs)))(p, c0)
+    for lane in range(2):
+        for t in range(7):  # the kernel's order: c + 0.1 each step, then the sums as written
+            c_t = c0[lane]
+            for _ in range(t):
+                c_t = c_t + 0.1
+            want = np.sin(c_t - p[lane]) + np.sin((c_t - p[lane]) + xs[t])
+            assert np.asarray(f)[lane, t] == want
+            assert np.asarray(s)[lane, t] == np.sin(c_t) + np.sin(c_t + xs[t])
+    src, _ = kernel_source.scan_source(lambda pp, cc, xx: step((), pp[0], cc[0], xx[0]),
+                                       [jax.ShapeDtypeStruct((), np.float64)], [jax.ShapeDtypeStruct((), np.float64)],
+                                       [jax.ShapeDtypeStruct((), np.float64)], 7, "toy")
+    assert src.count("hj_sin_as(") == 2 and src.count("hj_sin(") == 2
 
 
 def test_shadow_values_are_what_the_kernel_computes():

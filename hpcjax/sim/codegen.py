@@ -8,7 +8,8 @@ same order: every array is an object array of scalars (as in
 time, each arithmetic element becomes one C++ statement on W lanes side by side (GCC vector
 types; every operation elementwise, libm per element, so a lane's bits do not depend on its
 group). The one source of the physics stays the JAX functions. Statements that read only the
-step's parameters are hoisted out of the loop, equal statements computed once (both exact).
+step's parameters are hoisted out of the loop, equal statements computed once, and a sin or cos
+whose argument equals an earlier call's at run time reuses its result (`Emitter.libm_call`); all exact.
 
 XLA does not compute a jaxpr exactly as written: its algebraic simplifier rewrites some
 operations in ways that round differently (`Emitter.xla_rewrite` applies those rules as XLA
@@ -86,6 +87,18 @@ def _def(x, op):
     return None
 
 
+def _form(x) -> str:
+    """x's expression with every subtraction of a parameter (a loop invariant) left out: two
+    values of one form are equal where those parameters are zero."""
+    if isinstance(x, Sym):
+        if x.op == "sub" and isinstance(x.args[1], Sym) and x.args[1].inv:
+            return _form(x.args[0])
+        if x.op in ("add", "mul") and len(x.args) == 2:
+            return f"({_form(x.args[0])} {x.op} {_form(x.args[1])})"
+        return x.name
+    return repr(x)
+
+
 def literal(x, dtype) -> str:
     dtype = np.dtype(dtype)
     if dtype == np.bool_:
@@ -125,6 +138,7 @@ class Emitter:
         self.body: list[str] = []
         self.memo: dict = {}
         self.count = 0
+        self.calls: dict = {}  # (libm function, the argument's form) -> (argument, result) of a call in the step
 
     def ref(self, x, dtype) -> str:
         """A value as an operand: a variable, or a constant hoisted into one (all lanes)."""
@@ -195,6 +209,8 @@ class Emitter:
         if name in _BINARY:
             op = "add" if name == "add_any" else name
             return self.emit(_BINARY[name].format(a=r[0], b=r[1]), out, inv, op, tuple(args))
+        if name in ("sin", "cos") and not inv:
+            return self.libm_call(name, args[0], r[0], out)
         if name in _UNARY:
             return self.emit(_UNARY[name].format(a=r[0]), out, inv, name, tuple(args))
         if name == "select_n":
@@ -236,6 +252,22 @@ class Emitter:
         if name == "square":
             return self.scalar("mul", {}, [args[0], args[0]], [dtypes[0]] * 2, out)
         raise NotImplementedError(f"codegen: no C++ rule for the elementwise primitive {name!r}")
+
+    def libm_call(self, name, x, ref, out):
+        """sin or cos of x in the step's loop. A call whose argument has the form of an earlier
+        call's but for subtracted parameters (the foot's sin(hip - hip_frame), sin(hip - hip_frame
+        + knee) against the contact's sin(hip), sin(hip + knee)) reuses that call's result in the
+        lanes where the two arguments are equal bit for bit (the parameters are zero: level
+        ground), and calls libm in the others: exact, and on level ground 4 of the tick's 11
+        libm calls fewer."""
+        key = (name, _form(x))
+        earlier = self.calls.get(key)
+        if earlier is not None and earlier[0] is not x:
+            r = self.emit(f"hj_{name}_as({ref}, {earlier[0].name}, {earlier[1].name})", out, False, name, (x,))
+        else:
+            r = self.emit(_UNARY[name].format(a=ref), out, False, name, (x,))
+        self.calls.setdefault(key, (x, r))
+        return r
 
     def xla_rewrite(self, name, args, out):
         """The rewrites of XLA's algebraic simplifier that change rounding, applied as XLA

@@ -122,6 +122,12 @@ HJ_MAP1(hj_sqrt, std::sqrt)
 HJ_MAP1(hj_abs, std::fabs)
 HJ_MAP1(hj_floor, std::floor)
 HJ_MAP1(hj_ceil, std::ceil)
+// f(x) where x equals y bit for bit lane by lane (fy = f(y) already computed), else libm
+#define HJ_AS(name, f) inline D name(D x, D y, D fy) {{ \
+    D r; for (int l = 0; l < W; ++l) {{ uint64_t a, b; __builtin_memcpy(&a, &x[l], 8); __builtin_memcpy(&b, &y[l], 8); \
+    r[l] = a == b ? fy[l] : f(x[l]); }} return r; }}
+HJ_AS(hj_sin_as, std::sin)
+HJ_AS(hj_cos_as, std::cos)
 HJ_MAP2(hj_atan2, std::atan2)
 HJ_MAP2(hj_pow, std::pow)
 HJ_MAP2(hj_fmod, std::fmod)

@@ -28,7 +28,7 @@ import numpy as np
 
 from hpcjax.sim import kernel_source
 
-FLAGS = ("-std=c++17", "-O2", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off")
+FLAGS = ("-std=c++17", "-O2", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-math-errno")
 COMPILER_ENV = "HPCJAX_CXX"  # the compiler to use (default: g++ on PATH)
 CACHE_ENV = "HPCJAX_KERNEL_CACHE"
 THREADS_ENV = "HPCJAX_NATIVE_THREADS"  # lanes split over this many threads inside one call (default 1)
