@@ -237,8 +237,9 @@ def _add_simulate(sub) -> None:
     s.add_argument("--substeps", type=integer, default=1, help="physics steps per 1 ms control tick")
     s.add_argument("--integrator", default="trapezoid", choices=["trapezoid", "euler"],
                    help="physics step: linearly implicit trapezoid (2nd order) or engine v1's Euler (1st order, use --substeps 2)")
-    s.add_argument("--backend", default="analytic", choices=["analytic", "native", "mjx"],
-                   help="simulator: closed form in XLA, the closed form as one native CPU kernel, or MJX rigid-body terms")
+    s.add_argument("--backend", default="auto", choices=["auto", "analytic", "native", "mjx"],
+                   help="simulator: auto (native on a CPU with a C++ compiler, else analytic; the default), the "
+                        "closed form in XLA, the closed form as one native CPU kernel, or MJX rigid-body terms")
     s.set_defaults(run=_simulate)
 
 

@@ -74,7 +74,13 @@ def test_matlab_smooth():
     assert s10[0] == y[0] and s10[-1] == y[-1]
     np.testing.assert_allclose(s10[[1, 2, 3, 4]], [y[:3].mean(), y[:5].mean(), y[:7].mean(), y[:9].mean()], atol=1e-14)
     np.testing.assert_allclose(s10[-2], y[-3:].mean(), atol=1e-14)
-    np.testing.assert_array_equal(np.asarray(F.matlab_smooth(jnp.full(20, 0.3), 10)), np.full(20, 0.3))
+    # the mean is the sum times the count's reciprocal, as XLA computes it in a batched program:
+    # a flat signal stays flat to an ulp, and alone or batched the bits are the same
+    flat = np.asarray(F.matlab_smooth(jnp.full(20, 0.3), 10))
+    np.testing.assert_array_max_ulp(flat, np.full(20, 0.3), maxulp=1)
+    batched = np.asarray(jax.jit(jax.vmap(lambda v: F.matlab_smooth(v, 10)))(np.stack([y, -y])))
+    np.testing.assert_array_equal(batched[0], s10)
+    np.testing.assert_array_equal(batched[1], np.asarray(jax.jit(lambda v: F.matlab_smooth(v, 10))(-y)))
     with pytest.raises(ValueError, match="span"):
         F.matlab_smooth(jnp.asarray(y), 0)
 

@@ -244,6 +244,33 @@ def test_a_libm_call_reuses_an_equal_argument_only():
     assert src.count("hj_sin_as(") == 2 and src.count("hj_sin(") == 2
 
 
+def test_a_traced_configuration_field_is_a_kernel_input():
+    """A SimConfig field traced (a hyper-parameter swept by vmap, as configs.apply_hparams does)
+    becomes an input of the kernel: each lane's walk is its own (the sweep reversed gives the
+    same lanes, bit for bit) and equals the closed form swept alike (level: within 1e-9)."""
+    w = model.load()
+    task = tasks.get("level")
+    imp = jnp.asarray(SETS["pm10"][3])
+    leaves, tree = jax.tree.flatten(rollout.SimConfig().rules)
+    scales = np.array([1.0, 0.8])
+
+    def sweep(backend, sc):
+        cfg = rollout.SimConfig(backend=backend)
+
+        def walk(scale):
+            rules = jax.tree.unflatten(tree, [leaf * scale for leaf in leaves])
+            return rollout.simulate(w, cfg.replace(rules=rules), task, imp).q
+
+        return np.asarray(jax.jit(jax.vmap(walk)).lower(sc).compile(engine.compiler_options())(sc))
+
+    swept = sweep("native", scales)
+    assert np.array_equal(sweep("native", scales[::-1])[::-1], swept)
+    assert not np.array_equal(swept[0], swept[1])  # the field does change the walk
+    closed = sweep("analytic", scales)
+    for k in range(2):
+        assert _trace_rel(closed[k][None], swept[k][None]) <= TRACE_RTOL, k
+
+
 def test_shadow_values_are_what_the_kernel_computes():
     """codegen.shadow_values (NumPy, operation by operation) gives the kernel's bits for one
     step of the walk's own tick, from a state mid-stride."""

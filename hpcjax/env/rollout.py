@@ -6,6 +6,8 @@ the knee commands (held over the tick), then `substeps` linearly implicit steps.
 """
 from __future__ import annotations
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -21,6 +23,29 @@ from hpcjax.sim.tasks import Task
 
 SENSOR_NOISE_DEG = 0.2 * 0.6351
 INTEGRATORS = {"trapezoid": 0.5, "euler": 1.0}  # name -> theta of dynamics.advance
+BACKENDS = ("auto", "analytic", "native", "mjx")
+_WARNED_NO_COMPILER = []
+
+
+def resolve_backend(name: str) -> str:
+    """The simulator a SimConfig.backend runs: "auto" is "native" on the CPU where a C++
+    compiler is found, else "analytic" (warning once, in one line, on a CPU without one)."""
+    if name != "auto":
+        if name not in BACKENDS:
+            raise ValueError(f"unknown simulator backend {name!r}; choose one of {', '.join(BACKENDS)}")
+        return name
+    if jax.default_backend() != "cpu":
+        return "analytic"
+    from hpcjax.sim import native
+
+    if native.available():
+        return "native"
+    if not _WARNED_NO_COMPILER:
+        _WARNED_NO_COMPILER.append(True)
+        warnings.warn(f"hpcjax: no C++ compiler ({native.compiler_name()!r} not on PATH), so the walk runs in XLA "
+                      f"(backend 'analytic', about 3x slower): install g++ or set {native.COMPILER_ENV}",
+                      RuntimeWarning, stacklevel=2)
+    return "analytic"
 
 
 @struct.dataclass
@@ -31,9 +56,13 @@ class SimConfig:
     tick: float = field(1e-3, doc="control tick", check=upto(1.0), unit="s", static=True)
     substeps: int = field(1, doc="physics steps per control tick", check=count(MAX_SUBSTEPS), static=True)
     # "native": the closed form's tick generated as C++ (hpcjax.sim.codegen) and the walk run
-    # as one CPU kernel per call (hpcjax.sim.native); needs a C++ compiler, CPU only
-    backend: str = field("analytic", doc="simulator: closed form in XLA, the closed form as one native CPU kernel, "
-                         "or MuJoCo MJX rigid-body terms", check=Choice(("analytic", "native", "mjx")), static=True)
+    # as one CPU kernel per call (hpcjax.sim.native); needs a C++ compiler, CPU only.
+    # "auto": native on the CPU where a C++ compiler is found (3x the closed form in XLA, the
+    # same walks: docs/performance.md), else the closed form (on a GPU; on a CPU without a
+    # compiler, with a one-line warning); `resolve_backend` says which
+    backend: str = field("auto", doc="simulator: auto (native on a CPU with a C++ compiler, else analytic), the "
+                         "closed form in XLA (analytic), the closed form as one native CPU kernel, or MuJoCo MJX "
+                         "rigid-body terms", check=Choice(BACKENDS), static=True)
     # "trapezoid": linearly implicit trapezoidal step (theta = 1/2, second order); "euler": the
     # first-order linearly implicit Euler step of engine v1 (run it with substeps=2)
     integrator: str = field("trapezoid", doc="physics step: linearly implicit trapezoid or Euler (engine v1)",
@@ -125,14 +154,12 @@ def integrator_theta(name: str) -> float:
     return INTEGRATORS[name]
 
 
-def _terms(cfg: SimConfig, w: Walker, task: Task):
-    if cfg.backend in ("analytic", "native"):
-        return None
-    if cfg.backend == "mjx":
+def _terms(backend: str, w: Walker, task: Task):
+    if backend == "mjx":
         from hpcjax.sim import mjx_terms
 
         return mjx_terms.make(w, task)
-    raise ValueError(f"unknown simulator backend {cfg.backend!r}; choose 'analytic', 'native' or 'mjx'")
+    return None
 
 
 def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0, intact=None,
@@ -148,7 +175,8 @@ def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0,
     amp = human_amplitude(cfg, jnp.asarray(human_action, jnp.float64))
     if intact_swing is not None:  # a static choice: the programs without the person are unchanged
         amp = amp * jnp.stack([1.0 + jnp.asarray(intact_swing, jnp.float64), jnp.ones(())])
-    terms = _terms(cfg, w, task)
+    backend = resolve_backend(cfg.backend)
+    terms = _terms(backend, w, task)
     h = cfg.tick / cfg.substeps
     knees0 = fsic.KneeState(
         phase=jnp.array([fsic.SWF, fsic.STF], jnp.int32), rate_avg=jnp.zeros(2)
@@ -160,7 +188,7 @@ def simulate(w: Walker, cfg: SimConfig, task: Task, impedance, human_action=0.0,
     paths = dynamics.hip_path(w, task, t[:, None] + h * jnp.arange(cfg.substeps))  # (ticks, substeps, 3, 2)
     q0, v0 = dynamics.initial_state(w, task)
     params = (w, cfg, task, imp, amp, hip_frame)
-    if cfg.backend == "native":  # the same tick, generated as C++ and run as one kernel per walk
+    if backend == "native":  # the same tick, generated as C++ and run as one kernel per walk
         from hpcjax.sim import native
 
         # the model and configuration are compiled in; the task, impedances and amplitudes are

@@ -40,10 +40,13 @@ class CompilerMissing(ValueError):
     (a ValueError, so the commands report it in one line, as a bad setting)."""
 
 
+def compiler_name() -> str:
+    return os.environ.get(COMPILER_ENV, "g++")
+
+
 def compiler() -> str | None:
     """The C++ compiler's path (HPCJAX_CXX, else g++ on PATH), or None."""
-    name = os.environ.get(COMPILER_ENV, "g++")
-    return shutil.which(name)
+    return shutil.which(compiler_name())
 
 
 def available() -> bool:
@@ -139,19 +142,28 @@ def _sds(x):
 def scan(step, consts, params, init, xs):
     """`lax.scan(lambda c, x: step(consts, params, c, x), init, xs)` as one native kernel per call.
 
-    consts: a pytree compiled into the kernel (its leaves must be concrete: the model, the
-    configuration); params: a pytree of the kernel's inputs (traced or not: one kernel for
-    every value). Returns (final carry, ys) like lax.scan. It vmaps
+    consts: a pytree compiled into the kernel (the model, the configuration; a leaf that is
+    traced, a configuration field swept as a hyper-parameter, becomes a kernel input instead);
+    params: a pytree of the kernel's inputs (traced or not: one kernel for every value). Returns (final carry, ys) like lax.scan. It vmaps
     (`vmap_method="broadcast_all"`: every input gets the batch dimensions) and jits."""
     if jax.default_backend() != "cpu":
         raise ValueError(f"SimConfig(backend='native') runs on the CPU only, JAX's default backend here is "
                          f"{jax.default_backend()!r}: use backend='analytic' (the closed form) on a GPU")
-    c_tree_leaves, ktree = jax.tree.flatten(consts)
-    traced = [x for x in c_tree_leaves if isinstance(x, jax.core.Tracer)]
-    if traced:
-        raise ValueError(f"native.scan: consts must be concrete, got {len(traced)} traced leaves "
-                         f"(pass them in params instead)")
-    fixed = [np.asarray(x) for x in c_tree_leaves]
+    k_leaves, ktree = jax.tree.flatten(consts)
+    # a traced leaf of consts (a configuration field under jit or vmap: a hyper-parameter) is
+    # one more kernel input; the concrete ones are compiled in
+    moved = [i for i, x in enumerate(k_leaves) if isinstance(x, jax.core.Tracer)]
+    fixed = [None if i in moved else np.asarray(x) for i, x in enumerate(k_leaves)]
+    step_given = step
+
+    def step(k, p, c, x):
+        p, extra = p
+        leaves = list(fixed)
+        for i, v in zip(moved, extra):
+            leaves[i] = v
+        return step_given(jax.tree.unflatten(ktree, leaves), p, c, x)
+
+    params = (params, [k_leaves[i] for i in moved])
     p_leaves, ptree = jax.tree.flatten(params)
     c_leaves, ctree = jax.tree.flatten(init)
     x_leaves, xtree = jax.tree.flatten(xs)
@@ -162,8 +174,7 @@ def scan(step, consts, params, init, xs):
     ytree = []
 
     def flat_step(p, c, x):
-        c1, y = step(jax.tree.unflatten(ktree, fixed), jax.tree.unflatten(ptree, p), jax.tree.unflatten(ctree, c),
-                     jax.tree.unflatten(xtree, x))
+        c1, y = step(None, jax.tree.unflatten(ptree, p), jax.tree.unflatten(ctree, c), jax.tree.unflatten(xtree, x))
         c1_leaves, c1tree = jax.tree.flatten(c1)
         if c1tree != ctree:
             raise ValueError(f"native.scan: the step's carry changes structure from {ctree} to {c1tree}")
