@@ -404,13 +404,14 @@ def train(cfg, algo, trials, *, chunk: int = 25, eval_steps: int = 0, walker=Non
           checkpoint_dir=None, checkpoint_every: int = 1, resume: bool = False,
           progress_fn: Callable | None = None, keep_walks: int = 0) -> GroupResult:
     """The Python API: train `trials` (run.trials.batch(seeds, inits)) of one config and algorithm
-    for cfg.steps learning steps, its task compiled in; no files unless checkpoint_dir."""
+    for cfg.steps learning steps (the task an argument of the programs, as in every command); no
+    files unless checkpoint_dir."""
     from hpcjax.scale import devices
     from hpcjax.sim import model
 
     walker = walker or model.load()
     mesh = mesh or devices.mesh(1)
-    programs = Programs(cfg, algo, walker, chunk, eval_steps, mesh, task_input="constant", keep_walks=keep_walks)
+    programs = Programs(cfg, algo, walker, chunk, eval_steps, mesh, keep_walks=keep_walks)
     return run_group(programs, cfg, algo.name, trials, cfg.task, mesh, steps=cfg.steps, chunk=chunk,
                      eval_steps=eval_steps, checkpoint_dir=checkpoint_dir, checkpoint_every=checkpoint_every,
                      resume=resume, progress_fn=progress_fn)

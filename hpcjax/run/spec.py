@@ -73,8 +73,10 @@ class Spec:
     """What to run. `layout` says where results go (hpcjax.run.store): "run" (one group in
     `out` itself: `hpcjax train`), "studies" (each group in out/<group id>: `hpcjax reproduce`)
     or "sweep" (out/records/<group>.npz, results.csv). `task_input` says how the task enters
-    the compiled program: "constant" (one program per group) or "traced" (the groups of one
-    algorithm share a program and the task is an argument: a sweep, a reproduction)."""
+    the compiled program: "traced" (the default: the task is an argument, so the groups of one
+    algorithm share a program, and `hpcjax train`, a sweep and a reproduction of the same
+    algorithm, config and shapes compile one program, the second command served from the
+    persistent cache) or "constant" (the task compiled in: one program per group)."""
 
     name: str
     layout: str
@@ -88,7 +90,7 @@ class Spec:
     cfg: object  # TrialConfig (steps set); a group's variant may replace it
     grid: dict = dataclasses.field(default_factory=dict)  # key -> (n_values, *shape) array, file order
     variants: dict = dataclasses.field(default_factory=dict)  # name -> TrialConfig
-    task_input: str = "constant"
+    task_input: str = "traced"
     paper: dict | None = None  # reproduce: benchmark, reliability, eval_seeds, ... (hpcjax.report)
     fingerprint: dict | None = None  # what a resume must match; None: to_dict()
     # the kept-impedance check after training (trial.make_keep_check): walks at the impedance the
