@@ -337,6 +337,29 @@ def test_simulate_without_a_compiler_stops_in_one_line(monkeypatch, capsys):
     assert len(err) == 1 and "no-such-c++-compiler" in err[0] and "backend='analytic'" in err[0], err
 
 
+def test_auto_is_native_on_a_cpu_with_a_compiler_and_else_the_closed_form(monkeypatch):
+    """The default backend: native here (a CPU, g++); the closed form on a GPU, silently, and on a
+    CPU without a compiler with one warning line, once; and `hpcjax simulate` (default backend)
+    still walks there."""
+    from hpcjax import cli
+
+    assert rollout.SimConfig().backend == "auto" and rollout.resolve_backend("auto") == "native"
+    assert rollout.resolve_backend("analytic") == "analytic"
+    with pytest.raises(ValueError, match="unknown simulator backend 'fast'"):
+        rollout.resolve_backend("fast")
+    monkeypatch.setattr(rollout, "_WARNED_NO_COMPILER", [])
+    monkeypatch.setenv(native.COMPILER_ENV, "no-such-c++-compiler")
+    with pytest.warns(RuntimeWarning, match="no-such-c\\+\\+-compiler.*analytic") as seen:
+        assert rollout.resolve_backend("auto") == "analytic"
+        assert rollout.resolve_backend("auto") == "analytic"
+    assert len(seen) == 1 and "\n" not in str(seen[0].message)
+    monkeypatch.setattr(native, "_REGISTERED", {})  # as in a fresh process: nothing built
+    assert cli.main(["simulate", "--impedance", "target", "--json"]) == 0
+    monkeypatch.delenv(native.COMPILER_ENV)
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert rollout.resolve_backend("auto") == "analytic"
+
+
 def test_native_is_refused_off_the_cpu(monkeypatch):
     """On a GPU the closed form is the path: the native backend says so instead of failing in XLA."""
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
