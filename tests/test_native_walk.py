@@ -242,6 +242,21 @@ def test_a_libm_call_reuses_an_equal_argument_only():
                                        [jax.ShapeDtypeStruct((), np.float64)], [jax.ShapeDtypeStruct((), np.float64)],
                                        [jax.ShapeDtypeStruct((), np.float64)], 7, "toy")
     assert src.count("hj_sin_as(") == 2 and src.count("hj_sin(") == 2
+    # a sine and a cosine of one value are one hj_sincos call (glibc's sincos: the same bits)
+    pair = lambda k, p, c, x: (c + 0.1, jnp.sin(c * x) + jnp.cos(c * x))
+    src, _ = kernel_source.scan_source(lambda pp, cc, xx: pair((), pp[0], cc[0], xx[0]),
+                                       [jax.ShapeDtypeStruct((), np.float64)], [jax.ShapeDtypeStruct((), np.float64)],
+                                       [jax.ShapeDtypeStruct((), np.float64)], 7, "toy")
+    body = src[src.index("walk_group"):]
+    assert body.count("hj_sincos(") == 1 and "hj_sin(" not in body and "hj_cos(" not in body
+    lanes = np.array([0.3, 0.3, -0.7])  # two equal lanes (one copies the other) and another
+    _, y = jax.jit(jax.vmap(lambda cc: native.scan(pair, (), (), cc, xs)))(lanes)
+    for lane, c in enumerate(lanes):
+        for t in range(7):
+            c_t = c
+            for _ in range(t):
+                c_t = c_t + 0.1
+            assert np.asarray(y)[lane, t] == np.sin(c_t * xs[t]) + np.cos(c_t * xs[t])
 
 
 def test_a_traced_configuration_field_is_a_kernel_input():

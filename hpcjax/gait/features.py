@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
@@ -215,6 +216,12 @@ def step_lengths(foot_l, foot_r, span: int = SMOOTH_SPAN):
     kr = jnp.where(any_r & (first_r + 1 < 100), 3, 2)  # MATLAB: locs_R(1) < 100, 1-based
     jr, okr = _kth(pk_r & (-d > 0), kr)
     return d[jl], -d[jr], okl & okr & any_r
+
+
+def interp_columns(x, xp, fp):
+    """`jnp.interp(x, xp, fp[:, j])` for each column j of fp (N, k) -> (n, k): the search of x in
+    xp done once for all columns (jnp.interp vmapped over fp alone)."""
+    return jax.vmap(jnp.interp, in_axes=(None, None, 1), out_axes=1)(x, xp, fp)
 
 
 def sample_count(duration: float, rate: float) -> int:

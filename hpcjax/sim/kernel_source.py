@@ -76,9 +76,9 @@ def scan_source(step, params, carry, x, ticks: int, symbol: str, width: int = 4)
     body = (
         f"// lanes first .. first + n - 1 (n <= W; the group's other lanes repeat the last and are not stored)\n"
         f"static void walk_group(int64_t first, int n, const void* const* ins, void* const* outs) {{{ind}"
-        + ind.join(ptr + loads_p + em.hoisted + loads_c)
+        + ind.join(ptr + loads_p + em.statements(hoisted=True) + loads_c)
         + f"{ind}for (int64_t t = 0; t < {ticks}; ++t) {{{ind}    "
-        + (ind + "    ").join(loads_x + em.body + stores_y + temps + updates)
+        + (ind + "    ").join(loads_x + em.statements() + stores_y + temps + updates)
         + f"{ind}}}{ind}" + ind.join(finals) + "\n}\n"
     )
     src = _TEMPLATE.format(
@@ -115,8 +115,21 @@ template <typename V> inline V hj_c(double v) {{ V r; for (int l = 0; l < W; ++l
 template <> inline L hj_c<L>(double v) {{ L r; for (int l = 0; l < W; ++l) r[l] = static_cast<int64_t>(v); return r; }}
 #define HJ_MAP1(name, f) inline D name(D a) {{ D r; for (int l = 0; l < W; ++l) r[l] = f(a[l]); return r; }}
 #define HJ_MAP2(name, f) inline D name(D a, D b) {{ D r; for (int l = 0; l < W; ++l) r[l] = f(a[l], b[l]); return r; }}
-HJ_MAP1(hj_sin, std::sin)
-HJ_MAP1(hj_cos, std::cos)
+// sin, cos and both: a lane whose argument equals the previous lane's bit for bit (the lanes of a
+// group walking the same task and hips) copies its result instead of calling libm again
+inline bool hj_same(double a, double b) {{ uint64_t x, y; __builtin_memcpy(&x, &a, 8); __builtin_memcpy(&y, &b, 8); return x == y; }}
+#define HJ_TRIG(name, f) inline D name(D a) {{ \
+    D r; for (int l = 0; l < W; ++l) r[l] = (l > 0 && hj_same(a[l], a[l - 1])) ? r[l - 1] : f(a[l]); return r; }}
+HJ_TRIG(hj_sin, std::sin)
+HJ_TRIG(hj_cos, std::cos)
+inline void hj_sincos(D a, D& s, D& c) {{
+  for (int l = 0; l < W; ++l) {{
+    if (l > 0 && hj_same(a[l], a[l - 1])) {{ s[l] = s[l - 1]; c[l] = c[l - 1]; continue; }}
+    double sv, cv;
+    ::sincos(a[l], &sv, &cv);
+    s[l] = sv; c[l] = cv;
+  }}
+}}
 HJ_MAP1(hj_tan, std::tan)
 HJ_MAP1(hj_sqrt, std::sqrt)
 HJ_MAP1(hj_abs, std::fabs)
