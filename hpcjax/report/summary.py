@@ -95,7 +95,9 @@ def render(data: dict) -> str:
             "are the ones now named `fast_fixed_window` and `ramp_world_hips`, and issue 25 changed trials' last bits; "
             "the person study's runs (human = person) are of this version, and so are the reliability study's of issue 33 "
             "(each task from its own screened set, with its own λ_o); the rows \"before issue 33\" ran with level "
-            "ground's set and λ_o on every task.\n")
+            "ground's set and λ_o on every task. Every study ran before issue 36 on the closed form in XLA; the native "
+            "walk, the default since, gives the same walks to 1e-9 on level, ramp and ramp_learnable and within the closed "
+            "form's own FMA spread on the others ([performance](docs/performance.md)).\n")
 
 
 def main(argv=None) -> int:
