@@ -208,7 +208,7 @@ def walking_size(current: int, walking: int, ladder: list[int], policy: str, *, 
     """The batch size the walking lanes run at next: the ladder's smallest that holds them
     ("eager"), or ("cost") that only when it saves at least `min_saving` lane-steps of walking
     over the remaining chunks, against compiling its program (on this machine a cold compile
-    of a chunk, 13-15 s, is worth about 60,000 lane-steps of the native walk). The choice depends on
+    of a chunk, 13-15 s, is worth about 15,000 lane-steps of walking). The choice depends on
     counts only, never on timing, so a re-run picks the same sizes and finds their programs in
     the persistent compilation cache. Never larger than `current`: frozen lanes stay frozen."""
     m = 0 if walking == 0 else next(s for s in ladder if s >= walking)  # 0: only the frozen chunk

@@ -98,13 +98,11 @@ class TrialConfig:
     # tests/test_trial_bits.py: 8 trials alone, in a compacted batch of 160, on 2 devices)
     compact: bool = field(True, doc="a converged trial stops walking, its later records replayed from the gait it "
                           "keeps (hpcjax.run.engine)", check=FLAG, static=True)
-    # on the 2-core machine a cold compile of a chunk, 13-15 s, buys about 60,000 lane-steps of the
-    # native walk (4,400 walks/s in the full reproduction's level studies; 15,000 of the closed form
-    # in XLA, for which 20,000 was the setting)
+    # on the 2-core machine a cold compile, 13-15 s, buys about 15,000 lane-steps
     compact_policy: str = field("cost", doc="move the walking lanes to a smaller batch when that saves "
                                 "compact_min_saving lane-steps (cost) or at every smaller size (eager)",
                                 check=Choice(("cost", "eager")), static=True)
-    compact_min_saving: int = field(60000, doc="cost policy: lane-steps of walking a smaller batch must save",
+    compact_min_saving: int = field(20000, doc="cost policy: lane-steps of walking a smaller batch must save",
                                     check=COUNT, static=True)
     diagnostics: bool = field(False, doc="record the critic's and the cost's slopes in v per step (dHDP learners)",
                               check=FLAG, static=True)
