@@ -74,13 +74,7 @@ def test_matlab_smooth():
     assert s10[0] == y[0] and s10[-1] == y[-1]
     np.testing.assert_allclose(s10[[1, 2, 3, 4]], [y[:3].mean(), y[:5].mean(), y[:7].mean(), y[:9].mean()], atol=1e-14)
     np.testing.assert_allclose(s10[-2], y[-3:].mean(), atol=1e-14)
-    # the mean is the sum times the count's reciprocal, as XLA computes it in a batched program:
-    # a flat signal stays flat to an ulp, and alone or batched the bits are the same
-    flat = np.asarray(F.matlab_smooth(jnp.full(20, 0.3), 10))
-    np.testing.assert_array_max_ulp(flat, np.full(20, 0.3), maxulp=1)
-    batched = np.asarray(jax.jit(jax.vmap(lambda v: F.matlab_smooth(v, 10)))(np.stack([y, -y])))
-    np.testing.assert_array_equal(batched[0], s10)
-    np.testing.assert_array_equal(batched[1], np.asarray(jax.jit(lambda v: F.matlab_smooth(v, 10))(-y)))
+    np.testing.assert_array_equal(np.asarray(F.matlab_smooth(jnp.full(20, 0.3), 10)), np.full(20, 0.3))
     with pytest.raises(ValueError, match="span"):
         F.matlab_smooth(jnp.asarray(y), 0)
 
@@ -173,9 +167,18 @@ def test_invalid_reasons(level_trace, sim_cfg):
 
 
 def test_features_vmap(level_trace, sim_cfg):
+    """In a batch, each lane's features are its own bit for bit. Alone (an unbatched program) they
+    equal it but for the step lengths' last bit: XLA rewrites the smoothing's division by the
+    sample counts into a product with their reciprocals where the counts are a broadcast (in a
+    batch) and divides where they are not (alone). The engine's programs are all batched; the
+    shipped human weights and old runs hold those roundings, so the rule stays as it is."""
     batch = jax.tree.map(lambda x: np.stack([x, x]), level_trace)
     g = jax.jit(jax.vmap(lambda t: rollout.gait_features(sim_cfg, t)))(batch)
     one = _features(sim_cfg, level_trace)
     assert g.invalid_reason.shape == (2,)
+    for leaf in jax.tree.leaves(g):
+        assert np.array_equal(np.asarray(leaf)[0], np.asarray(leaf)[1], equal_nan=True)
     np.testing.assert_array_equal(np.asarray(g.prosthetic.peak)[1], one.prosthetic.peak)
-    np.testing.assert_array_equal(np.asarray(g.intact.step)[0], one.intact.step)
+    np.testing.assert_array_equal(np.asarray(g.status)[0], one.status)
+    np.testing.assert_array_max_ulp(np.asarray(g.intact.step)[0], one.intact.step, maxulp=1)
+    np.testing.assert_array_max_ulp(np.asarray(g.prosthetic.step)[0], one.prosthetic.step, maxulp=1)

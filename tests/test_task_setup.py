@@ -192,14 +192,17 @@ BEFORE = ROOT / "tests" / "data" / "records_before_issue33_ramp_learnable.npz"
 # made by the code before issue 33 (commit 6e2ebee) with the command below, records.npz kept
 BEFORE_COMMAND = ["train", "--algo", "cmarl", "--task", "ramp_learnable", "--seeds", "2", "--impedances",
                   "data/reference/initial_impedances_pm10.csv", "--rows", "0:2", "--steps", "6", "--chunk", "3",
-                  "--eval-steps", "0", "--quiet"]
+                  "--eval-steps", "0", "--quiet", "--backend", "analytic"]  # the simulator it ran on
 
 
 @pytest.mark.slow
-def test_an_old_run_reruns_bit_for_bit_under_the_switch(tmp_path):
+def test_an_old_run_reruns_under_the_switch(tmp_path):
     """A run made before issue 33 on a task other than level, rerun with reference_step =
-    "level", gives the same records to the last bit; under the default (the task's own lambda_o)
-    it does not."""
+    "level" on the simulator it ran on (the closed form), gives every decision of it again
+    (statuses, flags, counts bit for bit) and every value to rounding (1e-12 of its size: since
+    issue 36 `hpcjax train` takes the task as an argument of its programs, as reproductions do,
+    where the old run had it compiled in); under the default (the task's own lambda_o) its
+    decisions change."""
     old = np.load(BEFORE)
     for ref, same in (("level", True), ("task", False)):
         out = tmp_path / ref
@@ -208,8 +211,17 @@ def test_an_old_run_reruns_bit_for_bit_under_the_switch(tmp_path):
         assert r.returncode == 0, r.stderr[-2000:]
         new = np.load(out / "records.npz")
         assert set(new.files) == set(old.files)
-        equal = [np.array_equal(old[k], new[k], equal_nan=True) for k in old.files]
-        assert all(equal) if same else not all(equal), (ref, [k for k, e in zip(old.files, equal) if not e])
+        exact = [k for k in old.files if old[k].dtype.kind not in "fc"]
+        decisions = all(np.array_equal(old[k], new[k]) for k in exact)
+        assert decisions == same, (ref, [k for k in exact if not np.array_equal(old[k], new[k])])
+        if same:
+            for k in old.files:
+                if k not in exact:
+                    a, b = old[k], new[k]
+                    assert np.array_equal(np.isfinite(a), np.isfinite(b)), k
+                    fin = np.isfinite(a)
+                    scale = np.abs(a[fin]).max() if fin.any() else 0.0
+                    assert np.all(np.abs(a[fin] - b[fin]) <= 1e-12 * scale), k
 
 
 def test_reliability_study_pages_are_its_json_rendered():

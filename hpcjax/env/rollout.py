@@ -253,10 +253,10 @@ def clean_features(cfg: SimConfig, trace: Trace, min_phase: float = features.MIN
     n = features.sample_count(cfg.duration, cfg.feature_rate)
     window = cfg.duration if trace.window is None else trace.window
     ts = jnp.linspace(0.0, window, n)
+    sample = lambda x: jnp.interp(ts, trace.t, x)
+    knee_l, knee_r = sample(trace.q[:, 2]), sample(trace.q[:, 3])
     feet = foot_x(trace)
-    knee_l, knee_r, foot_l, foot_r = features.interp_columns(
-        ts, trace.t, jnp.stack([trace.q[:, 2], trace.q[:, 3], feet[:, 0], feet[:, 1]], axis=1)).T
-    step_l, step_r, step_ok = features.step_lengths(foot_l, foot_r)
+    step_l, step_r, step_ok = features.step_lengths(sample(feet[:, 0]), sample(feet[:, 1]))
     inside = trace.t <= window + 0.5 * cfg.tick
     tr_r, len_r = features.transition_list(trace.phase[:, 1], cfg.tick, inside=inside)
     tr_l, len_l = features.transition_list(trace.phase[:, 0], cfg.tick, inside=inside)

@@ -37,9 +37,7 @@ from __future__ import annotations
 
 import math
 
-import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 
 # Transition-list slots kept (t = 0 included); a valid list has 9 or 10 entries, so 12 slots
@@ -80,9 +78,7 @@ def transition_list(phase, dt, slots: int = TRANSITION_SLOTS, inside=None):
         change = change & inside
     count = jnp.cumsum(change)
     k = jnp.arange(1, slots)
-    # the first tick whose count reaches k: a binary search of the non-decreasing count (the
-    # argmax of count >= k over every tick cost a third of a walk's features)
-    at = jnp.searchsorted(count, k.astype(count.dtype), side="left")
+    at = jnp.argmax(count[None, :] >= k[:, None], axis=1)
     at = jnp.where(count[-1] >= k, at, n - 1)
     times = jnp.concatenate([jnp.zeros(1), at * dt])
     return times, (count[-1] + 1).astype(jnp.int32)
@@ -169,18 +165,13 @@ def matlab_smooth(y, span: int = SMOOTH_SPAN):
     width = span - 1 + span % 2
     half = (width - 1) // 2
     n = y.shape[0]
-    i = np.arange(n)
-    h = np.minimum(np.minimum(i, n - 1 - i), half)
+    i = jnp.arange(n)
+    h = jnp.minimum(jnp.minimum(i, n - 1 - i), half)
     total = jnp.zeros_like(y)
     for s in range(-half, half + 1):  # same order of additions at every sample
         shifted = jnp.roll(y, -s)
-        total = total + jnp.where(abs(s) <= h, shifted, 0.0)
-    # times the count's reciprocal, written out: XLA rewrites a division by a broadcast array
-    # into that product, so a batched program (the engine's) multiplied and the same walk alone
-    # divided, which rounded a trial's step length differently alone and in a batch. Written as
-    # the product, every program rounds as the engine's always has (a flat 0.3 comes out an
-    # ulp low, 0.29999999999999993)
-    return total * (1.0 / (2 * h + 1))
+        total = total + jnp.where(jnp.abs(s) <= h, shifted, 0.0)
+    return total / (2 * h + 1)
 
 
 def findpeaks_mask(y):
@@ -201,8 +192,7 @@ def findpeaks_mask(y):
 def _kth(mask, k):
     """0-based index of the k-th (1-based) True of mask, and whether there is one."""
     c = jnp.cumsum(mask)
-    found = c[-1] >= k
-    return jnp.where(found, jnp.searchsorted(c, jnp.asarray(k, c.dtype), side="left"), 0), found
+    return jnp.argmax(c >= k), c[-1] >= k
 
 
 def step_lengths(foot_l, foot_r, span: int = SMOOTH_SPAN):
@@ -216,12 +206,6 @@ def step_lengths(foot_l, foot_r, span: int = SMOOTH_SPAN):
     kr = jnp.where(any_r & (first_r + 1 < 100), 3, 2)  # MATLAB: locs_R(1) < 100, 1-based
     jr, okr = _kth(pk_r & (-d > 0), kr)
     return d[jl], -d[jr], okl & okr & any_r
-
-
-def interp_columns(x, xp, fp):
-    """`jnp.interp(x, xp, fp[:, j])` for each column j of fp (N, k) -> (n, k): the search of x in
-    xp done once for all columns (jnp.interp vmapped over fp alone)."""
-    return jax.vmap(jnp.interp, in_axes=(None, None, 1), out_axes=1)(x, xp, fp)
 
 
 def sample_count(duration: float, rate: float) -> int:

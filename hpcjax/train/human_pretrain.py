@@ -33,6 +33,9 @@ from hpcjax.learn import human as human_learner
 from hpcjax.sim import model, tasks
 
 PROSTHESIS_CSV = Path(__file__).resolve().parents[2] / "experiments" / "quick_impedances.csv"
+# the simulator the shipped weights were pretrained on (the closed form in XLA, before the
+# native walk became the default): regenerating them byte for byte walks the same walks
+SIM = rollout.SimConfig(backend="analytic")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,7 +63,7 @@ def _starts(key, n: int, spread: float):
 
 def pretrain(p: Pretrain = Pretrain(), prosthesis=None) -> tuple[dict, dict]:
     """-> (weights {'actor', 'critic'} as NumPy float64, history {'s', 'valid'} per walk)."""
-    w, sim, task = model.load(), rollout.SimConfig(), tasks.get("level")
+    w, sim, task = model.load(), SIM, tasks.get("level")
     pros = np.asarray(io.read_impedance_csv(PROSTHESIS_CSV) if prosthesis is None else prosthesis, np.float64)
     key = jax.random.PRNGKey(p.seed)
     k_net, k_start, k_noise = jax.random.split(key, 3)
@@ -96,7 +99,7 @@ def assess(weights: dict, starts: int = 16, steps: int = 20, seed: int = 1, spre
     (target x (1 + U(-spread, spread))) it walks `steps` times acting noise-free, beside a
     human that keeps its starting impedance. Means over starts of |lambda_i - lambda_o| (m)
     at the first and over the last 5 walks, of |a_h| and of the entries held at the box."""
-    w, sim, task = model.load(), rollout.SimConfig(), tasks.get("level")
+    w, sim, task = model.load(), SIM, tasks.get("level")
     imp0 = _starts(jax.random.PRNGKey(seed), starts, spread)
     actor = jax.tree.map(jnp.asarray, weights["actor"])
     pros = jnp.asarray(fsic.TARGET)
