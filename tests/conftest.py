@@ -3,11 +3,12 @@ import sys
 
 # The suite does not depend on the user's environment: JAX's, XLA's and hpcjax's own variables
 # are cleared before JAX starts (here and in every subprocess, which inherits this environment),
-# then the ones the tests assume are set. HPCJAX_CACHE_DIR stays: where compiled programs are
-# kept changes no result (.ci/run points it at a cold cache).
+# then the ones the tests assume are set. HPCJAX_CACHE_DIR and HPCJAX_KERNEL_CACHE stay: where
+# compiled programs and native kernels are kept changes no result (.ci/run points both at empty
+# folders).
 # A test's own subprocess that imports this file again (tests/test_trial_bits.py's 2 devices)
 # inherits the cleaned environment with the test's additions: the marker keeps those.
-KEPT = ("HPCJAX_CACHE_DIR", "HPCJAX_TESTS_ENV")
+KEPT = ("HPCJAX_CACHE_DIR", "HPCJAX_KERNEL_CACHE", "HPCJAX_TESTS_ENV")
 if os.environ.get("HPCJAX_TESTS_ENV") != "clean":
     for _name in [k for k in os.environ if k.startswith(("JAX_", "HPCJAX_", "XLA_")) and k not in KEPT]:
         del os.environ[_name]

@@ -146,7 +146,7 @@ def test_jax_environment_settings_of_the_user_win(tmp_path, jax_dir):
 def test_the_suite_runs_under_its_own_settings_not_the_users():
     """tests/conftest.py clears the user's JAX_*, XLA_* and HPCJAX_* variables before JAX starts
     (a JAX_COMPILATION_CACHE_DIR of the user's once failed the test above) and sets its own;
-    the cache folder HPCJAX_CACHE_DIR is kept, as it changes no result."""
+    the cache folders HPCJAX_CACHE_DIR and HPCJAX_KERNEL_CACHE are kept, as they change no result."""
     import os
 
     import conftest
