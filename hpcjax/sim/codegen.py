@@ -253,25 +253,6 @@ class Emitter:
             return self.scalar("mul", {}, [args[0], args[0]], [dtypes[0]] * 2, out)
         raise NotImplementedError(f"codegen: no C++ rule for the elementwise primitive {name!r}")
 
-    def statements(self, hoisted: bool = False) -> list[str]:
-        """The emitted statements, with each sin(x) and cos(x) of one x in the same list joined
-        into one hj_sincos call at the first of them (x is defined before it; the same values)."""
-        lines = list(self.hoisted if hoisted else self.body)
-        first = {}
-        for k, line in enumerate(lines):
-            for fn in ("sin", "cos"):
-                pre = f" = hj_{fn}("
-                if line.startswith("const D ") and pre in line and line.endswith(");"):
-                    var, arg = line[len("const D "):line.index(pre)], line[line.index(pre) + len(pre):-2]
-                    first.setdefault(arg, {}).setdefault(fn, (k, var))
-        drop = set()
-        for arg, pair in first.items():
-            if len(pair) == 2:
-                (ks, vs), (kc, vc) = pair["sin"], pair["cos"]
-                lines[min(ks, kc)] = f"D {vs}, {vc}; hj_sincos({arg}, {vs}, {vc});"
-                drop.add(max(ks, kc))
-        return [line for k, line in enumerate(lines) if k not in drop]
-
     def libm_call(self, name, x, ref, out):
         """sin or cos of x in the step's loop. A call whose argument has the form of an earlier
         call's but for subtracted parameters (the foot's sin(hip - hip_frame), sin(hip - hip_frame

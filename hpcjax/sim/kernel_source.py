@@ -15,6 +15,26 @@ def _size(aval) -> int:
     return int(math.prod(aval.shape))
 
 
+def join_sincos(lines: list[str]) -> list[str]:
+    """Statements with each sin(x) and cos(x) of one x joined into one hj_sincos call at the
+    first of them (x is defined before it; glibc's sincos gives the same values)."""
+    lines = list(lines)
+    first = {}
+    for k, line in enumerate(lines):
+        for fn in ("sin", "cos"):
+            pre = f" = hj_{fn}("
+            if line.startswith("const D ") and pre in line and line.endswith(");"):
+                var, arg = line[len("const D "):line.index(pre)], line[line.index(pre) + len(pre):-2]
+                first.setdefault(arg, {}).setdefault(fn, (k, var))
+    drop = set()
+    for arg, pair in first.items():
+        if len(pair) == 2:
+            (ks, vs), (kc, vc) = pair["sin"], pair["cos"]
+            lines[min(ks, kc)] = f"D {vs}, {vc}; hj_sincos({arg}, {vs}, {vc});"
+            drop.add(max(ks, kc))
+    return [line for k, line in enumerate(lines) if k not in drop]
+
+
 def scan_source(step, params, carry, x, ticks: int, symbol: str, width: int = 4):
     """C++ (an XLA FFI handler named `symbol`) of `lax.scan(lambda c, x: step(params, c, x), carry, xs)`
     for one lane, run over the batch in groups of `width` lanes.
@@ -76,9 +96,9 @@ def scan_source(step, params, carry, x, ticks: int, symbol: str, width: int = 4)
     body = (
         f"// lanes first .. first + n - 1 (n <= W; the group's other lanes repeat the last and are not stored)\n"
         f"static void walk_group(int64_t first, int n, const void* const* ins, void* const* outs) {{{ind}"
-        + ind.join(ptr + loads_p + em.statements(hoisted=True) + loads_c)
+        + ind.join(ptr + loads_p + join_sincos(em.hoisted) + loads_c)
         + f"{ind}for (int64_t t = 0; t < {ticks}; ++t) {{{ind}    "
-        + (ind + "    ").join(loads_x + em.statements() + stores_y + temps + updates)
+        + (ind + "    ").join(loads_x + join_sincos(em.body) + stores_y + temps + updates)
         + f"{ind}}}{ind}" + ind.join(finals) + "\n}\n"
     )
     src = _TEMPLATE.format(
